@@ -12,6 +12,13 @@
     # scripts/demo.py sets it from the model). .nan: the hand's current height, which moves the
     # target (and replans the server) with every move of the hand.
     catch_height: -0.14
+    # 0: the catch target is exact. > 0: it is predicted, like a camera would, from the ball
+    # seen at rate_hz with this much Gaussian noise per axis [m] (a least-squares ballistic fit
+    # of the flight so far): centimetres off just after the toss, converging as the ball flies,
+    # so the target moves and the trajectory server replans. Read only.
+    ball_observation_noise_m: 0.005
+    # Seed of that noise. Read only.
+    ball_observation_seed: 0
     # The flying ball is dropped below this height [m].
     floor_z: -0.5
     # Toss criterion: release when the hand's vertical acceleration falls below this [m/s^2].

@@ -35,6 +35,10 @@
     # Cycles an autostarted run makes; 0: until stopped (the ~/execute_task action sets its
     # own). Read only.
     cycles: 1
+    # A run (autostarted or an execute_task goal) starts once the arm listens (a subscriber on
+    # setpoint) and reports (an ee_pose within pose_timeout_s), or after this long without them,
+    # with a warning [s]; 0: at once.
+    start_wait_s: 5.0
     # Seed of the random targets (training distribution) and durations (observed range).
     # Read only.
     seed: 0

@@ -15,6 +15,7 @@ from geometry_msgs.msg import Point, PointStamped, PoseStamped, TwistStamped, Ve
 import numpy as np
 import rclpy
 from rclpy.executors import Executor, ExternalShutdownException, SingleThreadedExecutor
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.qos import qos_profile_sensor_data
@@ -138,6 +139,11 @@ def run_node(factory: Callable[[], Node], args: Sequence[str] | None = None,
         spinner.spin()
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    except _rclpy.RCLError:
+        # A SIGINT or SIGTERM shuts the context down at once, also under a callback that is
+        # publishing: its "context is invalid" is the shutdown, not a failure.
+        if rclpy.ok():
+            raise
     finally:
         if node is not None:
             node.destroy_node()

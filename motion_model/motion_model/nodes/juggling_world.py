@@ -19,7 +19,10 @@ Publishes
     ball crosses the catch height; the header stamp is the predicted arrival time; published at
     the toss, whenever the prediction moves by more than `target_tolerance`, and at least every
     `target_period_s` while the ball flies, since a listener may get the first target before
-    the toss event that tells it the ball flies).
+    the toss event that tells it the ball flies). With `ball_observation_noise_m` > 0 the
+    target is not the exact crossing but the prediction of a simulated camera
+    (:class:`motion_model.sim.ball_observer.BallObserver`: the ball seen at `rate_hz` with
+    noise, a ballistic least-squares fit), which moves as the ball flies.
 
 The phases the trajectory server (or the segmenter) reports on `phase` shape three rules:
 
@@ -50,6 +53,7 @@ from geometry_msgs.msg import PointStamped, PoseStamped
 from motion_model.core.segmentation import CausalDifferentiator, SegmentationError, TaskSpec
 from motion_model.nodes._common import default_task_file, LATCHED, point_msg, point_stamped
 from motion_model.nodes._common import pose_to_array, RELIABLE, run_node
+from motion_model.sim.ball_observer import BallObserver
 from motion_model.sim.errors import SimError
 from motion_model.sim.world import BallState, CatchTarget, JugglingWorld, WorldParams
 from motion_model_interfaces.msg import PhaseEvent, WorldEvent
@@ -122,6 +126,13 @@ class JugglingWorldNode(Node):
         self.declare_parameter('frame_id', 'world', ParameterDescriptor(
             description='Frame of `ball`, `target` and `events` (the hand poses are read in it).',
             read_only=True))
+        self.declare_parameter('ball_observation_noise_m', 0.0, ParameterDescriptor(
+            description='0: the catch target is exact. > 0: it is predicted, like a camera '
+            'would, from the ball seen at rate_hz with this much Gaussian noise per axis [m]: '
+            'off by centimetres just after the toss, converging as the ball flies.',
+            floating_point_range=_range((0.0, 1.0)), read_only=True))
+        self.declare_parameter('ball_observation_seed', 0, ParameterDescriptor(
+            description='Seed of the observation noise.', read_only=True))
         self.declare_parameter('use_task_filter', True, ParameterDescriptor(
             description="Estimate the hand's velocity and acceleration with the task file's "
             'causal differentiator; false: low-pass differences at filter_cutoff_hz.',
@@ -160,6 +171,10 @@ class JugglingWorldNode(Node):
             floating_point_range=_range((0.0, 1.0))))
 
         self._world = JugglingWorld(self._world_params({}))
+        noise = float(self.get_parameter('ball_observation_noise_m').value)
+        self._observer = (BallObserver(noise, seed=int(
+            self.get_parameter('ball_observation_seed').value)) if noise > 0.0 else None)
+        self._observed_time = -math.inf    # world time of the last observation [s]
         self._filter: CausalDifferentiator | None = None
         if self.get_parameter('use_task_filter').value:
             path = str(self.get_parameter('task_file').value) or default_task_file()
@@ -263,6 +278,9 @@ class JugglingWorldNode(Node):
         self._ball_pub.publish(point_stamped(self._stamp(world.time), self._frame_id,
                                              world.ball_position))
         if world.state is BallState.FLYING:
+            if self._observer is not None and world.time > self._observed_time:
+                self._observer.observe(world.time, world.ball_position)
+                self._observed_time = world.time
             self._update_target(periodic=True)
 
     # -- the time line ------------------------------------------------------------------------
@@ -355,6 +373,8 @@ class JugglingWorldNode(Node):
         self._events_pub.publish(msg)
         if event.name == 'toss':
             self._last_target = None   # a new flight: its first prediction is always sent
+            if self._observer is not None:
+                self._observer.reset()
             if self._armed is not None:
                 self._armed = False    # one throw per toss phase
         self.get_logger().info(
@@ -368,7 +388,7 @@ class JugglingWorldNode(Node):
         one: the target and the toss event travel on different topics, so a listener may get
         the first target before it knows the ball flies.
         """
-        target = self._world.catch_target()
+        target = self._catch_target()
         if target is None:
             return
         last = self._last_target
@@ -383,6 +403,15 @@ class JugglingWorldNode(Node):
         self._last_target_sent = self._now()
         self._target_pub.publish(point_stamped(self._stamp(target.time), self._frame_id,
                                                target.point))
+
+    def _catch_target(self) -> CatchTarget | None:
+        """Return the catch point: the world's exact one, or the observer's prediction."""
+        world = self._world
+        if self._observer is None or world.state is not BallState.FLYING:
+            return world.catch_target()
+        height = world.params.catch_height
+        return self._observer.catch_target(
+            float(world.hand_position[1]) if height is None else height)
 
 
 def main(args: list[str] | None = None) -> None:

@@ -27,7 +27,13 @@ Services
 Action
     `~/execute_task` (ExecuteTask: the whole task for some cycles, or one phase; feedback with
     the phase, cycle, tau and setpoint; cancellable). One goal at a time; a goal replaces an
-    autostarted run.
+    autostarted run. A run (a goal's, or the autostarted one) waits up to `start_wait_s` for the
+    arm: a subscriber on `setpoint` and a fresh `ee_pose`, so that the first phase starts where
+    the arm is and the arm follows it.
+
+All callbacks share one thread, so a `~/generate_trajectory` request delays the next setpoint by
+the time it takes: under a millisecond for a few hundred samples, about 3 ms for 20 000 (the
+limit is 10^6 samples); while a task runs, ask for long trajectories from another node.
 
 All times are ROS time; the arm's pose stamps must be on the same clock.
 """
@@ -37,7 +43,6 @@ from __future__ import annotations
 import array
 import dataclasses
 import math
-import threading
 from typing import Any
 
 from geometry_msgs.msg import Point, PointStamped, PoseStamped, TwistStamped, Vector3Stamped
@@ -58,10 +63,9 @@ import numpy as np
 from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
                                 SetParametersResult)
 from rclpy.action import ActionServer, CancelResponse, GoalResponse
-from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
-from rclpy.executors import MultiThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.task import Future
 
 __all__ = ['TrajectoryServerNode', 'main']
 
@@ -87,6 +91,18 @@ def _float_range(low: float, high: float) -> list[FloatingPointRange]:
     return [FloatingPointRange(from_value=low, to_value=high, step=0.0)]
 
 
+@dataclasses.dataclass
+class _Run:
+    """A run asked for (autostart or an execute_task goal), waiting for the arm or running."""
+
+    phase: str | None
+    cycles: int
+    deadline: float                 # start even without the arm at this executor time [s]
+    goal: Any = None                # the goal handle; None for the autostarted run
+    done: Future | None = None      # a goal's: resolved with the run's FinishedNotice
+    serial: int = 0                 # the run's number once started; 0 while waiting
+
+
 def _doubles(values: np.ndarray) -> array.array:
     """Return an array row-major as the array.array a float64[] field takes without a copy loop."""
     return array.array('d', np.ascontiguousarray(values, dtype=float).tobytes())
@@ -105,15 +121,18 @@ class TrajectoryServerNode(Node):
             rate_hz=float(self.get_parameter('rate_hz').value),
             seed=int(self.get_parameter('seed').value),
             **{name: self.get_parameter(name).value for name in _DYNAMIC})
-        # The executor is driven from the timer, the subscriptions and the action thread.
-        self._lock = threading.Lock()
+        # Every callback runs on one thread (run_node's SingleThreadedExecutor): the TaskExecutor
+        # needs no lock, and the action's execute callback is a coroutine that waits without
+        # blocking the tick. A MultiThreadedExecutor cost twice the CPU here and, on two busy
+        # cores, held the 200 Hz tick back for up to 140 ms, in the middle of a toss.
         self._executor: TaskExecutor | None = None
         self._model: TaskModel | None = None
         self._path_dirty = False
-        self._serial = 0            # runs started; the action waits for its own run's end
-        self._finished: dict[int, FinishedNotice] = {}
-        self._goal_active = False
-        self._finished_event = threading.Condition(self._lock)
+        self._serial = 0            # runs started; a goal waits for its own run's end
+        self._waiting: _Run | None = None   # asked for, not started: no arm yet
+        self._goal: _Run | None = None      # the run serving the execute_task goal
+        self._goal_accepted = False         # accepted, its execute callback not yet running
+        self._pose_received = -math.inf     # when the last ee_pose arrived [executor s]
         # Times handed to the executor are seconds since this epoch: float64 keeps nanoseconds.
         self._epoch_ns = (self.get_clock().now().nanoseconds // 10 ** 9) * 10 ** 9
 
@@ -128,15 +147,11 @@ class TrajectoryServerNode(Node):
         self.create_subscription(PointStamped, 'target', self._on_target, RELIABLE)
         self.create_subscription(Vector3Stamped, 'tracking_error', self._on_tracking_error,
                                  _STREAM_IN)
-        services = MutuallyExclusiveCallbackGroup()
-        self.create_service(GenerateTrajectory, '~/generate_trajectory', self._on_generate,
-                            callback_group=services)
-        self.create_service(LoadModel, '~/load_model', self._on_load_model,
-                            callback_group=services)
+        self.create_service(GenerateTrajectory, '~/generate_trajectory', self._on_generate)
+        self.create_service(LoadModel, '~/load_model', self._on_load_model)
         self._action = ActionServer(
             self, ExecuteTask, '~/execute_task', self._execute,
-            goal_callback=self._on_goal, cancel_callback=lambda _: CancelResponse.ACCEPT,
-            callback_group=ReentrantCallbackGroup())
+            goal_callback=self._on_goal, cancel_callback=lambda _: CancelResponse.ACCEPT)
         # Reused for every tick: a publish serialises at once, so one message object suffices.
         self._setpoint_msg = PoseStamped()
         self._setpoint_msg.header.frame_id = self._frame_id
@@ -145,6 +160,7 @@ class TrajectoryServerNode(Node):
         self._velocity_msg.header.frame_id = self._frame_id
         self.create_timer(1.0 / self._config.rate_hz, self._on_timer)
         self.create_timer(_PATH_PERIOD_S, self._on_path_timer)
+        self.create_timer(_FEEDBACK_PERIOD_S, self._on_feedback_timer)
         self.add_on_set_parameters_callback(self._on_set_parameters)
 
         model_file = str(self.get_parameter('model_file').value)
@@ -161,8 +177,8 @@ class TrajectoryServerNode(Node):
             if self._executor is None:
                 self.get_logger().error('autostart: no model loaded, nothing to run')
             else:
-                with self._lock:
-                    self._start(None, int(self.get_parameter('cycles').value))
+                self._request(_Run(None, int(self.get_parameter('cycles').value),
+                                   self._now() + self._start_wait()))
 
     # -- parameters -------------------------------------------------------------------------
     def _declare_parameters(self) -> None:
@@ -206,6 +222,11 @@ class TrajectoryServerNode(Node):
             description='Cycles an autostarted run makes; 0: until stopped' + restart,
             read_only=True, integer_range=[IntegerRange(from_value=0, to_value=10 ** 9,
                                                         step=1)]))
+        self.declare_parameter('start_wait_s', 5.0, ParameterDescriptor(
+            description='A run (autostarted or an execute_task goal) starts once the arm '
+            'listens (a subscriber on setpoint) and reports (an ee_pose within pose_timeout_s),'
+            ' or after this long [s] without them, with a warning; 0: at once.',
+            floating_point_range=_float_range(0.0, 3600.0)))
         self.declare_parameter('seed', 0, ParameterDescriptor(
             description='Seed of the random targets and durations' + restart, read_only=True))
 
@@ -221,15 +242,14 @@ class TrajectoryServerNode(Node):
                 changes['velocity_continuity'], bool):
             return SetParametersResult(successful=False,
                                        reason='velocity_continuity must be true or false')
-        with self._lock:
-            try:
-                if self._executor is not None:
-                    self._executor.configure(**changes)
-                    self._config = self._executor.config
-                else:
-                    self._config = dataclasses.replace(self._config, **changes)
-            except (ExecutionError, TypeError) as error:
-                return SetParametersResult(successful=False, reason=str(error))
+        try:
+            if self._executor is not None:
+                self._executor.configure(**changes)
+                self._config = self._executor.config
+            else:
+                self._config = dataclasses.replace(self._config, **changes)
+        except (ExecutionError, TypeError) as error:
+            return SetParametersResult(successful=False, reason=str(error))
         return SetParametersResult(successful=True)
 
     # -- time -------------------------------------------------------------------------------
@@ -253,15 +273,14 @@ class TrajectoryServerNode(Node):
             model = TaskModel.load(path)
         except ModelError as error:
             return False, f'model file refused: {error}'
-        with self._lock:
-            try:
-                if self._executor is None:
-                    self._executor = TaskExecutor(model, self._spec, self._config)
-                else:
-                    self._executor.set_model(model)
-            except ModelError as error:
-                return False, f'model file {path!r} refused: {error}'
-            self._model = model
+        try:
+            if self._executor is None:
+                self._executor = TaskExecutor(model, self._spec, self._config)
+            else:
+                self._executor.set_model(model)
+        except ModelError as error:
+            return False, f'model file {path!r} refused: {error}'
+        self._model = model
         message = f'loaded {path!r}: phases {", ".join(model.phase_names)}'
         self.get_logger().info(message)
         return True, message
@@ -323,9 +342,9 @@ class TrajectoryServerNode(Node):
         if executor is None or not self._in_frame(msg, 'ee_pose'):
             return
         t = self._time_of(msg.header.stamp)
-        with self._lock:
-            executor.on_pose(self._now() if t is None else t, pose_to_array(msg))
-            self._handle(executor)
+        self._pose_received = self._now()
+        executor.on_pose(self._now() if t is None else t, pose_to_array(msg))
+        self._handle(executor)
 
     def _on_target(self, msg: PointStamped) -> None:
         executor = self._executor
@@ -335,34 +354,32 @@ class TrajectoryServerNode(Node):
         if not np.all(np.isfinite(point)):
             self.get_logger().warning(f'target {point.tolist()} is not finite: ignored')
             return
-        with self._lock:
-            executor.on_target(self._now(), point, self._time_of(msg.header.stamp))
-            self._handle(executor)
+        executor.on_target(self._now(), point, self._time_of(msg.header.stamp))
+        self._handle(executor)
 
     def _on_tracking_error(self, msg: Vector3Stamped) -> None:
         executor = self._executor
         if executor is None or not self._in_frame(msg, 'tracking_error'):
             return
-        with self._lock:
-            if executor.on_tracking_error(self._now(), vector3_to_array(msg)):
-                self._handle(executor)
+        if executor.on_tracking_error(self._now(), vector3_to_array(msg)):
+            self._handle(executor)
 
     def _on_event(self, msg: WorldEvent) -> None:
         executor = self._executor
         if executor is None:
             return
-        with self._lock:
-            executor.on_event(self._now(), msg.name)
+        executor.on_event(self._now(), msg.name)
 
     # -- the tick ---------------------------------------------------------------------------
     def _on_timer(self) -> None:
         executor = self._executor
         if executor is None:
             return
+        if self._waiting is not None:
+            self._start_waiting()
         t = self._now()
-        with self._lock:
-            setpoint = executor.step(t)
-            self._handle(executor)
+        setpoint = executor.step(t)
+        self._handle(executor)
         if setpoint is None:
             return
         pose = self._setpoint_msg
@@ -377,15 +394,17 @@ class TrajectoryServerNode(Node):
         self._velocity_pub.publish(twist)
 
     def _handle(self, executor: TaskExecutor) -> None:
-        """Publish what the executor reported (called with the lock held)."""
+        """Publish what the executor reported; resolve the goal whose run ended."""
         for notice in executor.drain():
             if isinstance(notice, PlanNotice):
                 self._path_dirty = True
             elif isinstance(notice, PhaseNotice):
                 self._publish_phase(notice)
             elif isinstance(notice, FinishedNotice):
-                self._finished[self._serial] = notice
-                self._finished_event.notify_all()
+                goal = self._goal
+                if goal is not None and goal.serial and goal.serial == self._serial \
+                        and goal.done is not None and not goal.done.done():
+                    goal.done.set_result(notice)
                 self.get_logger().info(f'run {self._serial} over: {notice.message} '
                                        f'({notice.replans} replans)')
 
@@ -403,12 +422,11 @@ class TrajectoryServerNode(Node):
         executor = self._executor
         if executor is None or not self._path_dirty:
             return
-        with self._lock:
-            self._path_dirty = False
-            plan = executor.plan()
-            if plan is None:
-                return
-            times, positions = plan.times.copy(), plan.positions.copy()
+        self._path_dirty = False
+        plan = executor.plan()
+        if plan is None:
+            return
+        times, positions = plan.times, plan.positions
         # Building a message per pose costs ~20 us in Python: at most _PATH_POSES of them.
         rows = np.arange(0, times.shape[0], -(-times.shape[0] // _PATH_POSES))
         if rows[-1] != times.shape[0] - 1:
@@ -429,7 +447,7 @@ class TrajectoryServerNode(Node):
 
     # -- the action -------------------------------------------------------------------------
     def _start(self, phase: str | None, cycles: int) -> int:
-        """Start a run (lock held); return its serial number."""
+        """Start a run; return its serial number."""
         executor = self._executor
         if executor is None:
             raise ExecutionError('no model loaded: call ~/load_model first')
@@ -440,59 +458,64 @@ class TrajectoryServerNode(Node):
         self.get_logger().info(f'run {self._serial}: {what}')
         return self._serial
 
+    def _start_wait(self) -> float:
+        return float(self.get_parameter('start_wait_s').value)
+
+    def _arm_ready(self) -> bool:
+        """Tell whether an arm listens to the setpoints and reports its pose."""
+        return (self._setpoint_pub.get_subscription_count() > 0
+                and self._now() - self._pose_received <= self._config.pose_timeout_s)
+
+    def _request(self, run: _Run) -> None:
+        """Start `run` now if the arm is there, else when it comes (it replaces a waiting run)."""
+        self._waiting = run
+        self._start_waiting()
+        if self._waiting is run:
+            self.get_logger().info(f'waiting up to {self._start_wait():g} s for the arm '
+                                   '(a subscriber on setpoint and an ee_pose)')
+
+    def _start_waiting(self) -> None:
+        """Start the waiting run if the arm is ready or its deadline passed."""
+        run = self._waiting
+        if run is None:
+            return
+        ready = self._arm_ready()
+        if not ready and self._now() < run.deadline:
+            return
+        self._waiting = None
+        if not ready:
+            self.get_logger().warning(
+                f'no arm after {self._start_wait():g} s (start_wait_s): no subscriber on '
+                f'setpoint, or no ee_pose for {self._config.pose_timeout_s:g} s; starting '
+                'anyway')
+        try:
+            run.serial = self._start(run.phase, run.cycles)
+        except ModelError as error:
+            self.get_logger().error(f'the run could not start: {error}')
+            if run.done is not None:
+                run.done.set_result(FinishedNotice(self._now(), False, str(error), 0, 0))
+
     def _on_goal(self, goal: Any) -> GoalResponse:
-        with self._lock:
-            if self._goal_active:
-                self.get_logger().warning('execute_task goal refused: another goal is running')
-                return GoalResponse.REJECT
-            self._goal_active = True
+        if self._goal is not None or self._goal_accepted:
+            self.get_logger().warning('execute_task goal refused: another goal is running')
+            return GoalResponse.REJECT
+        self._goal_accepted = True
         return GoalResponse.ACCEPT
 
-    def _execute(self, goal_handle: Any) -> Any:
-        result = ExecuteTask.Result()
-        try:
-            return self._run_goal(goal_handle, result)
-        finally:
-            with self._lock:
-                self._goal_active = False
-
-    def _run_goal(self, goal_handle: Any, result: Any) -> Any:
+    async def _execute(self, goal_handle: Any) -> Any:
+        self._goal_accepted = False
         request = goal_handle.request
-        phase = request.phase or None
-        with self._lock:
-            try:
-                serial = self._start(phase, max(int(request.cycles), 1))
-            except ModelError as error:
-                result.success = False
-                result.message = str(error)
-                goal_handle.abort()
-                return result
-            executor = self._executor
-        feedback = ExecuteTask.Feedback()
-        while True:
-            with self._lock:
-                if goal_handle.is_cancel_requested and serial not in self._finished:
-                    executor.stop(self._now(), 'canceled')
-                    self._handle(executor)
-                done = self._finished.get(serial)
-                if done is None:
-                    self._finished_event.wait(_FEEDBACK_PERIOD_S)
-                    done = self._finished.get(serial)
-                if done is None:
-                    feedback.phase = executor.phase or ''
-                    feedback.cycle = executor.cycle
-                    feedback.tau = executor.tau
-                    plan = executor.plan()
-                    if plan is not None and plan.handed_out > 0:
-                        x, y, z = plan.positions[plan.handed_out - 1].tolist()
-                        feedback.setpoint = Point(x=x, y=y, z=z)
-            if done is not None:
-                break
-            goal_handle.publish_feedback(feedback)
-        result.success = done.success
-        result.message = done.message
-        result.cycles_completed = done.cycles_completed
-        result.replans = done.replans
+        run = _Run(request.phase or None, max(int(request.cycles), 1),
+                   self._now() + self._start_wait(), goal_handle, Future())
+        self._goal = run
+        try:
+            self._request(run)
+            done: FinishedNotice = await run.done
+        finally:
+            self._goal = None
+        result = ExecuteTask.Result(success=done.success, message=done.message,
+                                    cycles_completed=done.cycles_completed,
+                                    replans=done.replans)
         if goal_handle.is_cancel_requested:
             goal_handle.canceled()
         elif done.success:
@@ -501,12 +524,34 @@ class TrajectoryServerNode(Node):
             goal_handle.abort()
         return result
 
+    def _on_feedback_timer(self) -> None:
+        """Stop the goal's run on a cancel request; otherwise send the goal its feedback."""
+        run, executor = self._goal, self._executor
+        if run is None or executor is None or run.done is None or run.done.done():
+            return
+        if run.goal.is_cancel_requested:
+            if run.serial == 0:
+                self._waiting = None
+                run.done.set_result(FinishedNotice(self._now(), False,
+                                                   'canceled before it started', 0, 0))
+            else:
+                executor.stop(self._now(), 'canceled')
+                self._handle(executor)
+            return
+        if not run.serial:
+            return      # still waiting for the arm: nothing runs yet
+        feedback = ExecuteTask.Feedback(phase=executor.phase or '', cycle=executor.cycle,
+                                        tau=executor.tau)
+        plan = executor.plan()
+        if plan is not None and plan.handed_out > 0:
+            x, y, z = plan.positions[plan.handed_out - 1].tolist()
+            feedback.setpoint = Point(x=x, y=y, z=z)
+        run.goal.publish_feedback(feedback)
+
 
 def main(args: list[str] | None = None) -> None:
     """Run the trajectory_server node (console script `trajectory_server`)."""
-    # Only the action's execute loop blocks; the tick and the subscriptions share the default
-    # group, the services have theirs: three threads.
-    run_node(TrajectoryServerNode, args, executor=lambda: MultiThreadedExecutor(num_threads=3))
+    run_node(TrajectoryServerNode, args)
 
 
 if __name__ == '__main__':

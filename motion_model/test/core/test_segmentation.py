@@ -321,14 +321,33 @@ def test_position_reached_fixed_and_runtime_targets():
     assert ends(run(runtime, times, positions, before=aim_by_name)[1])[0][0] == sample
 
 
-def test_event_fires_on_its_sample_but_not_before_the_minimum_duration():
+def test_event_fires_on_its_sample_or_once_the_minimum_duration_is_over():
     spec = one_phase([{'criterion': 'event', 'name': 'catch'}], min_duration_s=0.1)
     times = np.arange(100) * DT
     positions = xz_path(times, np.full_like(times, 0.4), np.zeros_like(times))
-    (sample, segment), = ends(run(spec, times, positions,
-                                  events={10: ('catch',), 50: ('drop', 'catch')})[1])
+    (sample, segment), = ends(run(spec, times, positions, events={50: ('drop', 'catch')})[1])
     assert sample == 50 and segment.reason == 'event:catch'
-    assert not ends(run(spec, times, positions, events={10: ('catch',), 40: ('toss',)})[1])
+    # A catch before the phase has lasted min_duration_s is not lost: the phase ends on the
+    # first sample after that (0.1 s at 240 Hz: sample 24), not on a later event.
+    (sample, segment), = ends(run(spec, times, positions,
+                                  events={10: ('catch',), 50: ('catch',)})[1])
+    assert sample == 24 and segment.reason == 'event:catch'
+    assert not ends(run(spec, times, positions, events={10: ('toss',), 40: ('toss',)})[1])
+
+
+def test_an_event_counts_only_for_the_phase_it_arrives_in():
+    data = one_phase([{'criterion': 'timeout', 'after_s': 0.2}]).to_dict()
+    second = copy.deepcopy(data['phases'][0])
+    second.update(name='second', min_duration_s=0.05,
+                  end=[{'criterion': 'event', 'name': 'catch'},
+                       {'criterion': 'timeout', 'after_s': 0.3}])
+    data['phases'].append(second)
+    spec = TaskSpec.from_dict(data)
+    times = np.arange(200) * DT
+    positions = xz_path(times, np.full_like(times, 0.4), np.zeros_like(times))
+    # The catch came in 'first' (which has no use for it): 'second' waits for its own.
+    found = ends(run(spec, times, positions, events={10: ('catch',)})[1])
+    assert [segment.reason for _, segment in found] == ['timeout', 'timeout']
 
 
 def test_tau_complete_needs_a_duration():

@@ -76,13 +76,13 @@ def test_the_simulated_arm_juggles_three_cycles(domain_id, ros_node, tmp_path, m
     names = [e.name for e in events.messages]
     timeline = [(m.header.stamp.sec % 100 + round(1e-9 * m.header.stamp.nanosec, 3), m.name,
                  round(m.velocity.z, 2)) for m in events.messages]
-    # The cycles throw the ball (by the criterion or, at the toss's end, by the fallback
-    # release) and the arm catches balls. Not every one: the same executor, arm and world in
-    # one process catch 20 of 20 (3 mm rms tracking), but three Python processes at 200-250 Hz
-    # on a loaded 2-core machine lose some throws to timing, and a ball still in the air when
-    # the next toss phase starts (its catch phase timed out) cannot be thrown again.
-    assert names.count('toss') >= CYCLES - 1, timeline
-    assert names.count('catch') >= 1, f'{timeline}\n{logs}'
+    # Every cycle throws the ball (by the criterion or, at the toss's end, by the fallback
+    # release) and the arm catches it; one miss is allowed, for a loaded test machine.
+    assert names.count('toss') == CYCLES, timeline
+    assert names.count('catch') >= CYCLES - 1, f'{timeline}\n{logs}'
+    # The world predicts the catch point from noisy observations of the ball (the package's
+    # juggling_world.yaml), so the target moves while the ball flies and the server replans.
+    assert outcome.replans >= CYCLES, outcome.replans
     # The arm follows the setpoints it is sent (typically to a few millimetres; a missed ball
     # can make the server send unreachable points, so the median, not the rms).
     error = np.array([np.linalg.norm(vector3_to_array(m)) for m in errors.messages])

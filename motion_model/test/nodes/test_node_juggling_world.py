@@ -71,7 +71,9 @@ def test_toss_catch_drop_and_fallback_release(domain_id, ros_node, tmp_path):
     phase_pub = ros_node.create_publisher(PhaseEvent, 'phase', PHASE_QOS)
     names = lambda: [e.name for e in events.messages]  # noqa: E731
     hand = Hand(ros_node)
-    params = {'catch_height': CATCH_HEIGHT, 'floor_z': -0.3, 'reset_delay_s': 30.0}
+    # The exact catch target (no simulated camera noise), to compare with the ballistics.
+    params = {'catch_height': CATCH_HEIGHT, 'floor_z': -0.3, 'reset_delay_s': 30.0,
+              'ball_observation_noise_m': 0.0}
 
     def phase(name, kind, age_s=0.0):
         msg = PhaseEvent(phase=name, kind=kind)

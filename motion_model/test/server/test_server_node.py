@@ -51,6 +51,8 @@ def timed_task_file(tmp_path):
 
 
 def server(domain_id, tmp_path, **params):
+    # These tests play the arm's part themselves (or none): a run starts at once.
+    params.setdefault('start_wait_s', 0.0)
     return RosProcess('trajectory_server', domain_id, tmp_path,
                       params_file=config_file('trajectory_server.yaml'), params=params)
 
@@ -348,3 +350,44 @@ def test_the_action_runs_a_phase_with_feedback_and_can_be_cancelled(domain_id, r
         handle = send('return', 0)
         assert handle.accepted
     client.destroy()
+
+
+def test_a_run_waits_for_the_arm_and_starts_where_it_is(domain_id, ros_node, tmp_path,
+                                                        model_file):
+    phases = TopicCollector(ros_node, PhaseEvent, 'phase', LATCHED)
+    pose_pub = ros_node.create_publisher(PoseStamped, 'ee_pose', 10)
+    arm = np.array([0.31, -0.12])     # where the arm is: not the demonstrations' mean start
+    pose = PoseStamped()
+    pose.header.frame_id = 'world'
+    pose.pose.position.x, pose.pose.position.z = arm.tolist()
+    pose.pose.orientation.w = 1.0
+
+    def publish_pose():
+        pose.header.stamp = ros_node.get_clock().now().to_msg()
+        pose_pub.publish(pose)
+
+    with server(domain_id, tmp_path, model_file=model_file, start_wait_s=60.0) as proc:
+        client = ActionClient(ros_node, ExecuteTask, f'{SERVER}/execute_task')
+        assert client.wait_for_server(timeout_sec=15.0)
+        result = _run_phase(ros_node, proc, client, 'down')
+        # No arm listens and none reports: the run waits.
+        spin_for(ros_node, 1.0)
+        assert not _phase_events(phases, 'down', PhaseEvent.START)
+        # An arm that listens but does not report its pose is not enough either.
+        setpoints = TopicCollector(ros_node, PoseStamped, 'setpoint')
+        spin_for(ros_node, 1.0)
+        assert not _phase_events(phases, 'down', PhaseEvent.START)
+        assert not setpoints.messages
+        # Once it reports, the phase starts from where it is.
+        ros_node.create_timer(0.01, publish_pose)
+        wait_for(ros_node, lambda: _phase_events(phases, 'down', PhaseEvent.START), 10.0,
+                 'the down phase to start', [proc])
+        start = _phase_events(phases, 'down', PhaseEvent.START)[0]
+        assert list(start.condition_names[:2]) == ['start.x', 'start.z']
+        assert_allclose(start.conditions[:2], arm, atol=1e-9)
+        wait_for(ros_node, lambda: setpoints.messages, 5.0, 'a setpoint', [proc])
+        first = setpoints.messages[0].pose.position
+        assert_allclose([first.x, first.z], arm, atol=0.01)
+        wait_for(ros_node, result.done, 10.0, 'the end of down', [proc])
+        assert result.result().result.success
+        client.destroy()

@@ -172,7 +172,9 @@ class PhaseStateMachine:
     -----
     Per sample, the current phase's end criteria are tried in their declared order, after the
     phase has lasted ``min_duration_s`` (a timeout is tried at once); the first that fires ends
-    the phase. Events are one-shot: an event arriving before ``min_duration_s`` is ignored.
+    the phase. An event counts for the phase it arrives in: one that arrives before
+    ``min_duration_s`` ends the phase at the first sample after it (a ball caught early is
+    still caught), and one that arrives in another phase is not carried over.
     Kinematic criteria (acceleration, velocity sign, position) wait until the filter is ready,
     ``0.8 * window_s`` after the first sample or a restart. A ``position_reached`` criterion
     whose target is unknown (runtime target never set) and ``tau_complete`` without a duration
@@ -214,6 +216,7 @@ class PhaseStateMachine:
         self._start_time = math.nan
         self._duration: Optional[float] = None
         self._armed: Dict[int, bool] = {}
+        self._phase_events: frozenset = frozenset()   # events seen in the running phase
         self._estimate: Optional[KinematicEstimate] = None
         self._counts: Dict[str, Dict[str, int]] = {p.name: {} for p in self.spec.phases}
         self._targets: Dict[str, Optional[FloatArray]] = {}
@@ -383,8 +386,9 @@ class PhaseStateMachine:
             return outputs
         self._samples.append(sample)
         phase = self.spec.phases[self._phase_index]
-        criterion = self._fired(phase, sample, sample.time - self._start_time, event_names,
-                                synchronising=False)
+        self._phase_events |= event_names
+        criterion = self._fired(phase, sample, sample.time - self._start_time,
+                                self._phase_events, synchronising=False)
         if criterion is not None:
             self._end(phase, criterion, index, outputs)
             if self._phase_index + 1 < len(self.spec.phases) or self.spec.cyclic:
@@ -422,6 +426,7 @@ class PhaseStateMachine:
         self._start_time = sample.time
         self._duration = None
         self._armed = {}
+        self._phase_events = frozenset()
         phase = self.spec.phases[self._phase_index]
         conditions = self._conditions(phase, sample, None)
         outputs.append(Boundary(phase.name, START, self._segment_index, sample.time, index, '',
