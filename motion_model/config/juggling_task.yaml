@@ -44,7 +44,10 @@ phases:
     duration: given          # T drawn by the caller (uniform over the observed range)
     constraints:
       # Generated with the release velocity the demonstrations had (eq. 9), reached by moving
-      # the end point only; the start is where the arm is.
+      # the end point only; the start is where the arm is. Only z: adding x (the ball would
+      # then come down where the performer caught it) fixes both free conditions, and with few
+      # demonstrations the final vx barely depends on the end point: on 15 cycles of the
+      # virtual performer the solved end.x lands metres away (on the bundled 50, it works).
       final_velocity: {z: from_demonstrations}
       free_conditions: [end.x, end.z]
     min_duration_s: 0.25     # [s] no release during the wind-up
