@@ -46,6 +46,7 @@ from .basis import basis, basis_all, basis_derivative
 from .errors import ModelError
 from .phase_model import PhaseModel
 from .replanning import REPLAN_MODES, Replanner
+from .requests import outside_training
 from .segmentation import Boundary, PhaseSpec, PhaseStateMachine, TaskSpec
 from .segmentation.spec import COMPONENTS, FROM_DEMONSTRATIONS, PositionReached
 from .segmentation.spec import VelocitySignChange
@@ -63,6 +64,8 @@ _TARGET_OVERTAKE_S = 0.2
 # The shortest phase the executor will plan [s]: a ball arriving sooner is not worth a plan
 # that the arm cannot follow anyway, and T must stay well away from 0.
 _MIN_DURATION_S = 0.05
+# A condition farther outside its training range than this many range widths is reported.
+_FAR_OUTSIDE = 1.0
 
 
 class ExecutionError(ModelError):
@@ -189,6 +192,11 @@ class PlanNotice(NamedTuple):
     #: 'start', 'target' or 'tracking_error'.
     cause: str
     time: float
+    #: At a start: the conditions farther outside the training range than its width, as
+    #: ``'<name>=<value> (training <min>..<max>)'``: there the model extrapolates, and a plan
+    #: can be far from anything demonstrated (a target out of reach, an ill-conditioned
+    #: final-velocity constraint).
+    far_outside: Tuple[str, ...] = ()
 
 
 class FinishedNotice(NamedTuple):
@@ -808,7 +816,8 @@ class TaskExecutor:
                                          boundary.time, '', plan.phase.conditions,
                                          plan.conditions.copy()))
         self._phase_count += 1
-        self._notices.append(PlanNotice(boundary.phase, 'start', boundary.time))
+        far = tuple(outside_training(plan.model, plan.conditions, margin=_FAR_OUTSIDE))
+        self._notices.append(PlanNotice(boundary.phase, 'start', boundary.time, far))
 
     def _finish(self, t: float, success: bool, message: str) -> None:
         run = self._run

@@ -192,7 +192,8 @@ def check_generate_request(models: Mapping[str, PhaseModel], phase: str,
     return GenerateRequest(phase, q, duration_s, float(sample_rate), final_velocity, free)
 
 
-def outside_training(model: PhaseModel, conditions: ArrayLike) -> list[str]:
+def outside_training(model: PhaseModel, conditions: ArrayLike,
+                     margin: float = 0.0) -> list[str]:
     """Name the conditions outside the range seen in training.
 
     Parameters
@@ -201,6 +202,9 @@ def outside_training(model: PhaseModel, conditions: ArrayLike) -> list[str]:
         A fitted phase.
     conditions : array_like, shape (q,)
         In the model's order.
+    margin : float
+        Widen each condition's range by this many times its width on either side first
+        (0: the range itself; 1: only what lies farther out than the training spread).
 
     Returns
     -------
@@ -209,9 +213,10 @@ def outside_training(model: PhaseModel, conditions: ArrayLike) -> list[str]:
     """
     q = np.asarray(conditions, dtype=float)
     low, high = model.training.conditions_min, model.training.conditions_max
+    pad = margin * (high - low)
     return [f'{name}={value:.4g} (training {lo:.4g}..{hi:.4g})'
-            for name, value, lo, hi in zip(model.condition_names, q, low, high)
-            if value < lo or value > hi]
+            for name, value, lo, hi, d in zip(model.condition_names, q, low, high, pad)
+            if value < lo - d or value > hi + d]
 
 
 def generate(models: Mapping[str, PhaseModel], request: GenerateRequest) -> GenerateResult:

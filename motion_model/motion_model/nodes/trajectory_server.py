@@ -398,6 +398,11 @@ class TrajectoryServerNode(Node):
         for notice in executor.drain():
             if isinstance(notice, PlanNotice):
                 self._path_dirty = True
+                if notice.far_outside:
+                    self.get_logger().warning(
+                        f'{notice.phase}: planned far outside the training range, where the '
+                        f'model extrapolates: {", ".join(notice.far_outside)}',
+                        throttle_duration_sec=2.0)
             elif isinstance(notice, PhaseNotice):
                 self._publish_phase(notice)
             elif isinstance(notice, FinishedNotice):

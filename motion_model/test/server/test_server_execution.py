@@ -109,6 +109,26 @@ def test_the_first_phase_starts_where_the_arm_is(model, spec):
     assert_allclose(start.conditions[:2], arm[[0, 2]])
 
 
+def test_a_plan_far_outside_the_training_is_reported(model, spec):
+    def start_notice(arm):
+        ex = make(model, spec)
+        ex.on_pose(0.0, arm)
+        ex.start(0.0)
+        ex.on_pose(0.004, arm)
+        ex.step(0.005)
+        return next(n for n in ex.drain() if isinstance(n, PlanNotice) and n.cause == 'start')
+
+    toss = model['toss'].training
+    inside = np.array([toss.conditions_mean[0], 0.0, toss.conditions_mean[1]])
+    assert start_notice(inside).far_outside == ()
+    # An arm 1.5 range widths beyond the demonstrated start.x: the model extrapolates.
+    width = toss.conditions_max[0] - toss.conditions_min[0]
+    far = inside + np.array([toss.conditions_max[0] + 1.5 * width - inside[0], 0.0, 0.0])
+    notice = start_notice(far)
+    assert len(notice.far_outside) == 1 and notice.far_outside[0].startswith('start.x=')
+    assert 'training' in notice.far_outside[0]
+
+
 def test_without_any_pose_the_first_phase_starts_at_the_training_mean(model, spec):
     ex = make(model, spec)
     ex.start(0.0)
