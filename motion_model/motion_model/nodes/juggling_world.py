@@ -174,7 +174,6 @@ class JugglingWorldNode(Node):
         noise = float(self.get_parameter('ball_observation_noise_m').value)
         self._observer = (BallObserver(noise, seed=int(
             self.get_parameter('ball_observation_seed').value)) if noise > 0.0 else None)
-        self._observed_time = -math.inf    # world time of the last observation [s]
         self._filter: CausalDifferentiator | None = None
         if self.get_parameter('use_task_filter').value:
             path = str(self.get_parameter('task_file').value) or default_task_file()
@@ -278,9 +277,10 @@ class JugglingWorldNode(Node):
         self._ball_pub.publish(point_stamped(self._stamp(world.time), self._frame_id,
                                              world.ball_position))
         if world.state is BallState.FLYING:
-            if self._observer is not None and world.time > self._observed_time:
-                self._observer.observe(world.time, world.ball_position)
-                self._observed_time = world.time
+            observer = self._observer
+            if observer is not None and (observer.last_time is None
+                                         or world.time > observer.last_time):
+                observer.observe(world.time, world.ball_position)
             self._update_target(periodic=True)
 
     # -- the time line ------------------------------------------------------------------------
@@ -409,9 +409,7 @@ class JugglingWorldNode(Node):
         world = self._world
         if self._observer is None or world.state is not BallState.FLYING:
             return world.catch_target()
-        height = world.params.catch_height
-        return self._observer.catch_target(
-            float(world.hand_position[1]) if height is None else height)
+        return self._observer.catch_target(world.catch_height)
 
 
 def main(args: list[str] | None = None) -> None:

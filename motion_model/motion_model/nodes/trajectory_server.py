@@ -343,7 +343,7 @@ class TrajectoryServerNode(Node):
             return
         t = self._time_of(msg.header.stamp)
         self._pose_received = self._now()
-        executor.on_pose(self._now() if t is None else t, pose_to_array(msg))
+        executor.on_pose(self._pose_received if t is None else t, pose_to_array(msg))
         self._handle(executor)
 
     def _on_target(self, msg: PointStamped) -> None:

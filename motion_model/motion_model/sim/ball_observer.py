@@ -53,16 +53,25 @@ class BallObserver:
         self._rng = np.random.default_rng(seed)
         self._times: List[float] = []
         self._points: List[FloatArray] = []
+        # The fit of the observations so far: a node asks for the target at every hand pose,
+        # several times per new observation.
+        self._fit: Optional[tuple[float, FloatArray, FloatArray]] = None
 
     @property
     def observations(self) -> int:
         """Return how many observations the current flight has."""
         return len(self._times)
 
+    @property
+    def last_time(self) -> Optional[float]:
+        """Return the time of the flight's last observation [s] (None before the first)."""
+        return self._times[-1] if self._times else None
+
     def reset(self) -> None:
         """Forget the flight (call it at each release)."""
         self._times.clear()
         self._points.clear()
+        self._fit = None
 
     def observe(self, t: float, position: ArrayLike) -> FloatArray:
         """
@@ -89,6 +98,7 @@ class BallObserver:
             seen += self._rng.normal(0.0, self.noise_m, 2)
         self._times.append(float(t))
         self._points.append(seen)
+        self._fit = None
         return seen
 
     def estimate(self) -> Optional[tuple[float, FloatArray, FloatArray]]:
@@ -104,13 +114,16 @@ class BallObserver:
         """
         if len(self._times) < self.min_observations:
             return None
+        if self._fit is not None:
+            return self._fit
         t = np.asarray(self._times) - self._times[-1]
         points = np.array(self._points)
         # p(t) = p + v t - g t^2 / 2: take the known gravity term off, fit a line per axis.
         points[:, 1] += 0.5 * GRAVITY * t * t
         design = np.column_stack([np.ones_like(t), t])
         solution, *_ = np.linalg.lstsq(design, points, rcond=None)
-        return self._times[-1], solution[0], solution[1]
+        self._fit = (self._times[-1], solution[0], solution[1])
+        return self._fit
 
     def catch_target(self, height: float) -> Optional[CatchTarget]:
         """

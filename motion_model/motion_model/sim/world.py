@@ -428,6 +428,13 @@ class JugglingWorld:
         self._ball_position = self._hand_position.copy()
         self._ball_velocity = self._hand_velocity.copy()
 
+    @property
+    def catch_height(self) -> float:
+        """Return the catch height [m]: ``params.catch_height``, or (None) the hand's height."""
+        if self.params.catch_height is not None:
+            return self.params.catch_height
+        return float(self._hand_position[1])
+
     def catch_target(self, height: Optional[float] = None) -> Optional[CatchTarget]:
         """
         Where and when the flying ball will cross the catch height while descending.
@@ -448,8 +455,7 @@ class JugglingWorld:
         if self._state is not BallState.FLYING or self._time is None:
             return None
         if height is None:
-            height = (self.params.catch_height if self.params.catch_height is not None
-                      else float(self._hand_position[1]))
+            height = self.catch_height
         delay = time_to_height(self._ball_position, self._ball_velocity, height)
         if delay is None:
             return None

@@ -70,3 +70,15 @@ def test_reset_starts_a_new_flight_and_bad_input_is_refused():
         BallObserver(-0.1)
     with pytest.raises(ParameterError, match='min_observations'):
         BallObserver(0.0, min_observations=1)
+
+
+def test_the_fit_is_reused_until_the_next_observation():
+    observer = BallObserver(0.003, seed=1)
+    t = observe_flight(observer, 10)
+    assert observer.last_time == t
+    first = observer.estimate()
+    assert observer.estimate() is first          # asked again: the same fit, not refitted
+    observer.observe(t + 1.0 / RATE, ball_state(RELEASE, VELOCITY, t + 1.0 / RATE)[0])
+    assert observer.estimate() is not first
+    observer.reset()
+    assert observer.last_time is None and observer.estimate() is None
