@@ -503,6 +503,9 @@ def run_loop(args: argparse.Namespace, out: pathlib.Path, model_path: pathlib.Pa
     if demo_shapes:
         print(f'shape distance of the demonstrations themselves to their mean shape: '
               f'{sum(demo_shapes) / len(demo_shapes) * 1e3:.1f} mm (for comparison)')
+    gaps = analysis.longest_gaps(log)
+    print('longest gap between samples: ' + ', '.join(
+        f'{name} {gap * 1e3:.0f} ms' for name, gap in gaps.items()))
     if all(v is not None for v in cpu.values()):
         print('cpu time: ' + ', '.join(f'{name} {value:.1f} s' for name, value in cpu.items())
               + f' (run {run_time:.1f} s on {os.cpu_count()} cores; load average '

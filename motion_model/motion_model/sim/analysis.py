@@ -38,7 +38,7 @@ __all__ = [
     'RunLog', 'PhaseInterval',
     'ShapeTemplate', 'CycleMetrics', 'RunSummary', 'series', 'phase_intervals',
     'cycle_metrics', 'summarize', 'summary_line', 'cycle_line', 'arm_points',
-    'plot_trajectories', 'animate_run', 'save_log', 'load_log',
+    'plot_trajectories', 'animate_run', 'save_log', 'load_log', 'longest_gaps',
 ]
 
 FloatArray = NDArray[np.float64]
@@ -244,6 +244,23 @@ class RunLog:
 
 
 _SERIES = ('ee', 'setpoint', 'tracking_error', 'joints', 'ball')
+
+
+def longest_gaps(log: RunLog, names: Sequence[str] = ('setpoint', 'ee')) -> Dict[str, float]:
+    """
+    Return the longest time between two samples of each stream [s] (0 with fewer than two).
+
+    A stream that stalls (a node held back on a loaded machine) shows here first: a 200 Hz
+    setpoint stream should never go much beyond its 5 ms period.
+    """
+    gaps = {}
+    for name in names:
+        if name not in _SERIES:
+            raise AnalysisError(f'longest_gaps: no stream {name!r}; expected one of '
+                                f'{", ".join(_SERIES)}')
+        times = getattr(log, name).times
+        gaps[name] = float(np.max(np.diff(times))) if times.size > 1 else 0.0
+    return gaps
 
 
 def save_log(path: PathLike, log: RunLog) -> None:

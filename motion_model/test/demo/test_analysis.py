@@ -4,7 +4,8 @@ import math
 import re
 
 from motion_model.sim.analysis import (AnalysisError, animate_run, arm_points, cycle_line,
-                                       cycle_metrics, EventMark, PhaseMark, plot_trajectories,
+                                       cycle_metrics, EventMark, longest_gaps, PhaseMark,
+                                       plot_trajectories,
                                        RunLog, series, ShapeTemplate, summarize, summary_line)
 from motion_model.sim.arm import forward_kinematics
 import numpy as np
@@ -189,3 +190,15 @@ def test_log_round_trip(tmp_path):
     (tmp_path / 'bad.json').write_text('{"ee": 1}')
     with pytest.raises(AnalysisError, match='not a run log'):
         load_log(tmp_path / 'bad.json')
+
+
+def test_longest_gaps_show_a_stalled_stream():
+    log = _synthetic_run()
+    assert longest_gaps(log) == pytest.approx({'setpoint': 0.004, 'ee': 0.004})
+    times = log.setpoint.times
+    stalled = np.concatenate([times[:100], times[130:]])      # 30 samples missing
+    log.setpoint = series(stalled, log.setpoint.values[np.r_[0:100, 130:times.size]])
+    assert longest_gaps(log)['setpoint'] == pytest.approx(0.124)
+    assert longest_gaps(RunLog()) == {'setpoint': 0.0, 'ee': 0.0}
+    with pytest.raises(AnalysisError, match="no stream 'nope'"):
+        longest_gaps(log, ('nope',))
