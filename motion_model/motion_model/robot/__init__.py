@@ -1,27 +1,28 @@
 """
 The robot side, ROS-free: URDF kinematics, joint plans within limits, JTC-style following.
 
-``kinematics`` reads a chain from a URDF (pinocchio, imported on first use); ``joint_plan``
-turns a Cartesian plan of the hand into a joint trajectory and checks or retimes it against the
-joint limits; ``interpolation`` checks and follows joint trajectories as ros2_control's
+``kinematics`` reads a chain from a URDF (pinocchio, imported on first use);
+``differential_ik`` turns a Cartesian plan of the hand (its position, and its orientation when
+one is planned) into a joint trajectory, resolving a redundant arm's self-motion;
+``joint_plan`` checks or retimes it against the joint limits; ``interpolation`` checks and follows joint trajectories as ros2_control's
 JointTrajectoryController does. The simulated arm's URDF is ``planar_arm_urdf()``.
 """
 
 import pathlib
 
+from motion_model.robot.differential_ik import Orientation, Redundancy, to_joint_trajectory
 from motion_model.robot.errors import (ChainError, LimitError, ParameterError, RobotError,
                                        TrajectoryError, UnreachableError, URDFError)
 from motion_model.robot.interpolation import (JointState, JointTrajectory,
                                               JointTrajectoryFollower, validate_trajectory)
 from motion_model.robot.joint_plan import (check_limits, joint_torques, JointPlan,
-                                           require_within, retime, to_joint_trajectory,
-                                           Violation)
+                                           require_within, retime, Violation)
 from motion_model.robot.kinematics import JointLimits, Kinematics
 
 __all__ = ['RobotError', 'ParameterError', 'URDFError', 'ChainError', 'UnreachableError',
            'LimitError', 'TrajectoryError', 'JointLimits', 'Kinematics', 'JointPlan',
-           'Violation', 'to_joint_trajectory', 'joint_torques', 'check_limits', 'require_within',
-           'retime',
+           'Violation', 'Orientation', 'Redundancy', 'to_joint_trajectory', 'joint_torques',
+           'check_limits', 'require_within', 'retime',
            'JointState', 'JointTrajectory', 'JointTrajectoryFollower', 'validate_trajectory',
            'planar_arm_urdf', 'PLANAR_ARM_BASE_LINK', 'PLANAR_ARM_TIP_LINK']
 

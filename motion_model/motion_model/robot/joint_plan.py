@@ -1,11 +1,10 @@
 """
-A Cartesian plan of the hand turned into joint space, checked against the joint limits.
+Joint plans checked against the joint limits, and re-timed to fit them.
 
-:func:`to_joint_trajectory` solves the inverse kinematics along the plan, warm-started from the
-previous sample so that the arm stays on one branch, and maps velocities and accelerations
-through the Jacobian. :func:`check_limits` lists every limit the result breaks;
-:func:`retime` slows a plan down uniformly until its velocities and accelerations fit, or
-refuses it. Nothing outside a limit passes these functions silently.
+A :class:`JointPlan` comes from :func:`~motion_model.robot.differential_ik.to_joint_trajectory`
+(a Cartesian plan of the hand through the arm's kinematics). :func:`check_limits` lists every
+limit it breaks; :func:`retime` slows it down uniformly until its velocities, accelerations and
+torques fit, or refuses it. Nothing outside a limit passes these functions silently.
 
 """
 
@@ -14,25 +13,15 @@ from __future__ import annotations
 import math
 from typing import List, NamedTuple, Optional, Tuple
 
-from motion_model.robot.errors import LimitError, ParameterError, RobotError, UnreachableError
+from motion_model.robot.errors import LimitError, ParameterError
 from motion_model.robot.kinematics import JointLimits, Kinematics
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy.linalg import lapack
 
-__all__ = ['JointPlan', 'Violation', 'to_joint_trajectory', 'joint_torques', 'check_limits',
-           'require_within', 'retime']
+__all__ = ['JointPlan', 'Violation', 'joint_torques', 'check_limits', 'require_within', 'retime',
+           'plan_times', 'plan_samples']
 
 FloatArray = NDArray[np.float64]
-
-#: Largest joint step [rad] that the velocities at its two ends do not account for (by the
-#: trapezoidal rule: dt^3 q''' / 12, some 1e-5 rad on a 200 Hz grid); more means the inverse
-#: kinematics jumped to another branch between two samples.
-BRANCH_JUMP_RAD = 0.1
-#: Smallest pivot of the Cholesky factor of J^T J [m/rad] (a bound from above on the smallest
-#: singular value of J) at which velocities are still mapped: below it the plan passes through
-#: a singular configuration.
-SINGULAR_M = 1e-9
 
 
 class JointPlan(NamedTuple):
@@ -47,6 +36,10 @@ class JointPlan(NamedTuple):
         Sample times [s], increasing (the Cartesian plan's own clock).
     positions, velocities, accelerations : ndarray, shape (k, n)
         Joint positions [rad], velocities [rad/s], accelerations [rad/s^2].
+    manipulability : ndarray, shape (k,), optional
+        Per sample, how fast the hand can move along its weakest task direction with every
+        joint at its speed limit [m/s] (see :mod:`~motion_model.robot.differential_ik`): how
+        close the plan gets to a singularity. None when not computed.
 
     """
 
@@ -55,6 +48,7 @@ class JointPlan(NamedTuple):
     positions: FloatArray
     velocities: FloatArray
     accelerations: FloatArray
+    manipulability: Optional[FloatArray] = None
 
     def tail(self, first: int) -> 'JointPlan':
         """
@@ -75,7 +69,8 @@ class JointPlan(NamedTuple):
         if not 0 <= first < k:
             raise ParameterError(f'first: expected a sample index 0 .. {k - 1}, got {first}')
         return JointPlan(self.joint_names, self.times[first:], self.positions[first:],
-                         self.velocities[first:], self.accelerations[first:])
+                         self.velocities[first:], self.accelerations[first:],
+                         None if self.manipulability is None else self.manipulability[first:])
 
 
 class Violation(NamedTuple):
@@ -119,7 +114,7 @@ class Violation(NamedTuple):
                 f'({self.samples} of the samples)')
 
 
-def _samples(value: ArrayLike, k: int, columns: int, name: str) -> FloatArray:
+def plan_samples(value: ArrayLike, k: int, columns: int, name: str) -> FloatArray:
     array = np.asarray(value, dtype=float)
     if array.shape != (k, columns):
         raise ParameterError(f'{name}: expected shape ({k}, {columns}), got {array.shape}')
@@ -129,7 +124,7 @@ def _samples(value: ArrayLike, k: int, columns: int, name: str) -> FloatArray:
     return array
 
 
-def _times(value: ArrayLike) -> FloatArray:
+def plan_times(value: ArrayLike) -> FloatArray:
     times = np.array(value, dtype=float)      # a copy: the plan's arrays become read-only
     if times.ndim != 1 or times.size == 0:
         raise ParameterError(f'times: expected shape (k,) with k >= 1, got {times.shape}')
@@ -141,112 +136,6 @@ def _times(value: ArrayLike) -> FloatArray:
         raise ParameterError(f'times: not increasing: sample {i + 1} at {times[i + 1]} s '
                              f'after sample {i} at {times[i]} s')
     return times
-
-
-def to_joint_trajectory(kinematics: Kinematics, times: ArrayLike, positions: ArrayLike,
-                        velocities: ArrayLike, accelerations: ArrayLike,
-                        q_seed: ArrayLike, tolerance_m: float = 1e-6) -> JointPlan:
-    """
-    Joint positions, velocities and accelerations along a Cartesian plan of the tip.
-
-    ``q`` from the inverse kinematics, each sample warm-started at the previous one
-    extrapolated with its velocity and acceleration (the first at ``q_seed``, with restarts if
-    that fails); ``qd = J^+ v``; ``qdd = J^+ (a - Jdot qd)``. The inverse kinematics keeps
-    the positions within their limits (a point that needs more is unreachable); velocities,
-    accelerations and torques are not checked here: pass the plan to :func:`check_limits`,
-    :func:`require_within` or :func:`retime` before sending it.
-
-    Parameters
-    ----------
-    kinematics : Kinematics
-        The chain.
-    times : array_like, shape (k,)
-        Sample times [s], increasing.
-    positions, velocities, accelerations : array_like, shape (k, 3)
-        Tip position [m], velocity [m/s], acceleration [m/s^2] in ``kinematics.base_link``.
-    q_seed : array_like, shape (n,)
-        Joint positions near the first sample's [rad], e.g. the arm's current ones: they pick
-        the branch (elbow up or down) the whole plan stays on.
-    tolerance_m : float
-        Largest accepted position error of the inverse kinematics [m].
-
-    Returns
-    -------
-    JointPlan
-
-    Raises
-    ------
-    UnreachableError
-        A sample's position is out of reach (naming time and distance), or its velocity or
-        acceleration has a part the chain cannot produce there (e.g. out of its plane).
-    RobotError
-        The plan passes through a singular configuration, or the solution jumps to another
-        branch between two samples.
-    ParameterError
-        Wrong shapes, values not finite, times not increasing.
-
-    """
-    t = _times(times)
-    k = t.shape[0]
-    n = kinematics.size
-    x = _samples(positions, k, 3, 'positions')
-    v = _samples(velocities, k, 3, 'velocities')
-    a = _samples(accelerations, k, 3, 'accelerations')
-    q_all = np.empty((k, n))
-    qd_all = np.empty((k, n))
-    qdd_all = np.empty((k, n))
-    guess = np.asarray(q_seed, dtype=float)
-    if guess.shape != (n,) or not np.isfinite(guess).all():
-        raise ParameterError(f'q_seed: expected {n} finite joint positions '
-                             f'({", ".join(kinematics.joint_names)}), got {guess.tolist()}')
-    if not (math.isfinite(tolerance_m) and tolerance_m > 0.0):
-        raise ParameterError(f'tolerance_m: expected a distance > 0 [m], got {tolerance_m}')
-    for i in range(k):
-        try:
-            q, jac = kinematics._inverse(x[i], guess, tolerance_m, restarts=i == 0)
-        except UnreachableError as error:
-            raise UnreachableError(f'at t={t[i]:.4f} s (sample {i} of {k}): {error}') from None
-        # J^+ = (J^T J)^-1 J^T through one Cholesky factor, reused for qd and qdd (J has full
-        # column rank away from singularities; an SVD per sample costs four times as much).
-        factor, info = lapack.dpotrf(jac.T @ jac)
-        pivot = float(factor.diagonal().min()) if info == 0 else 0.0   # positive if it ran
-        if pivot < SINGULAR_M:
-            raise RobotError(f'at t={t[i]:.4f} s the chain is singular at q={q.tolist()} rad: '
-                             f'joint velocities are unbounded there')
-        qd = lapack.dpotrs(factor, jac.T @ v[i])[0]
-        _check_in_range(jac @ qd - v[i], v[i], t[i], 'velocity', 'm/s')
-        wanted = a[i] - kinematics._jacobian_dot_qd(q, qd)
-        qdd = lapack.dpotrs(factor, jac.T @ wanted)[0]
-        _check_in_range(jac @ qdd - wanted, a[i], t[i], 'acceleration', 'm/s^2')
-        if i > 0:
-            dt = t[i] - t[i - 1]
-            unexplained = q - q_all[i - 1] - 0.5 * dt * (qd + qd_all[i - 1])
-            if float(np.abs(unexplained).max()) > BRANCH_JUMP_RAD:
-                raise RobotError(
-                    f'between t={t[i - 1]:.4f} s and t={t[i]:.4f} s the joints step from '
-                    f'q={np.round(q_all[i - 1], 6).tolist()} to q={np.round(q, 6).tolist()} '
-                    f'rad, {float(np.max(np.abs(unexplained))):.3g} rad more than their '
-                    f'velocities explain: the inverse kinematics changed branch (the plan '
-                    f'passes near a singularity or a joint limit), or the velocities of the '
-                    f'plan do not match its positions')
-        q_all[i], qd_all[i], qdd_all[i] = q, qd, qdd
-        if i + 1 < k:
-            dt = t[i + 1] - t[i]
-            guess = q + dt * qd + 0.5 * dt * dt * qdd
-    for array in (t, q_all, qd_all, qdd_all):
-        array.setflags(write=False)
-    return JointPlan(kinematics.joint_names, t, q_all, qd_all, qdd_all)
-
-
-def _check_in_range(residual: FloatArray, wanted: FloatArray, time: float, what: str,
-                    unit: str) -> None:
-    """Raise when the Cartesian ``what`` has a part the Jacobian cannot produce."""
-    size = math.sqrt(float(residual @ residual))
-    if size > 1e-6 * (1.0 + math.sqrt(float(wanted @ wanted))):
-        raise UnreachableError(
-            f'at t={time:.4f} s the {what} {np.round(wanted, 6).tolist()} {unit} has a part '
-            f'of {size:.4g} {unit} that the chain cannot produce there (out of the directions '
-            f'its joints move the tip in)')
 
 
 def _check_plan(plan: JointPlan, limits: JointLimits) -> None:
@@ -434,7 +323,7 @@ def _scaled(plan: JointPlan, scale: float) -> JointPlan:
               plan.velocities / scale, plan.accelerations / (scale * scale))
     for array in arrays:
         array.setflags(write=False)
-    return JointPlan(plan.joint_names, *arrays)
+    return JointPlan(plan.joint_names, *arrays, manipulability=plan.manipulability)
 
 
 def retime(plan: JointPlan, limits: JointLimits, max_scale: float,

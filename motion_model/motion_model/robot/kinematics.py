@@ -1,10 +1,12 @@
 """
-Position kinematics of a serial chain read from a URDF, computed by pinocchio.
+Kinematics and rigid-body dynamics of a serial chain read from a URDF, computed by pinocchio.
 
 :meth:`Kinematics.from_urdf` reads the chain from ``base_link`` to ``tip_link``; joints off that
-chain (and any before ``base_link``) are locked at zero. Positions, Jacobians and accelerations
-are those of the tip link's origin, expressed in ``base_link``: the three translational
-coordinates, not the orientation, because the trajectory server plans the hand's position.
+chain (and any before ``base_link``) are locked at zero. Poses, Jacobians and accelerations are
+those of the tip link's frame, expressed in ``base_link``: its origin's position, its rotation,
+and the 6-row Jacobian (linear velocity of the origin over angular velocity, both in
+``base_link``'s axes). ``continuous`` joints are revolute joints without position limits: their
+angle is unwrapped (it may leave [-pi, pi]), and their limits are -inf and +inf.
 
 """
 
@@ -15,7 +17,7 @@ import itertools
 import math
 import os
 import pathlib
-from typing import Any, Dict, List, Optional, Sequence, Tuple, Union
+from typing import Any, Sequence
 import xml.etree.ElementTree as ElementTree
 
 from motion_model.robot.errors import (ChainError, ParameterError, RobotError,
@@ -28,13 +30,17 @@ __all__ = ['JointLimits', 'Kinematics', 'SUPPORTED_JOINT_TYPES']
 
 FloatArray = NDArray[np.float64]
 
-#: URDF joint types a chain may move: one coordinate each, with position limits.
-SUPPORTED_JOINT_TYPES = ('revolute', 'prismatic')
+#: URDF joint types a chain may move: one coordinate each.
+SUPPORTED_JOINT_TYPES = ('revolute', 'continuous', 'prismatic')
 #: URDF joint types that do not move (no coordinate).
 _FIXED = 'fixed'
+#: The position limits a continuous joint is given for pinocchio, which models a continuous
+#: joint on the unit circle (two coordinates): as a revolute joint its angle is one number,
+#: unwrapped. Limits here become -inf and +inf.
+_UNBOUNDED_RAD = 1e9
 
 
-def _array(value: ArrayLike, shape: Tuple[int, ...], name: str) -> FloatArray:
+def _array(value: ArrayLike, shape: tuple[int, ...], name: str) -> FloatArray:
     """Return ``value`` as a finite float array of ``shape``, or raise naming ``name``."""
     array = np.asarray(value, dtype=float)
     if array.shape != shape:
@@ -52,7 +58,7 @@ class JointLimits:
     Attributes
     ----------
     lower, upper : ndarray, shape (n,)
-        Position limits [rad] or [m].
+        Position limits [rad] or [m]; -inf and +inf for a continuous joint.
     velocity : ndarray, shape (n,)
         Speed limits (absolute value) [rad/s] or [m/s].
     effort : ndarray, shape (n,)
@@ -63,8 +69,8 @@ class JointLimits:
     Raises
     ------
     ParameterError
-        When the shapes differ, a value is not finite, ``lower >= upper``, or a velocity,
-        effort or acceleration limit is not positive.
+        When the shapes differ, a value is NaN, ``lower >= upper``, or a velocity, effort or
+        acceleration limit is not positive and finite.
 
     """
 
@@ -72,16 +78,23 @@ class JointLimits:
     upper: FloatArray
     velocity: FloatArray
     effort: FloatArray
-    acceleration: Optional[FloatArray] = None
+    acceleration: FloatArray | None = None
 
     def __post_init__(self) -> None:
         """Convert to read-only float arrays and check them."""
         n = int(np.size(self.lower))
-        names = ['lower', 'upper', 'velocity', 'effort']
-        if self.acceleration is not None:
-            names.append('acceleration')
+        for name in ('lower', 'upper'):
+            array = np.asarray(getattr(self, name), dtype=float)
+            if array.shape != (n,) or np.isnan(array).any():
+                raise ParameterError(f'JointLimits.{name}: expected {n} values, none NaN, got '
+                                     f'{array.tolist()}')
+            array = array.copy()
+            array.setflags(write=False)
+            object.__setattr__(self, name, array)
+        names = ['velocity', 'effort'] + (['acceleration'] if self.acceleration is not None
+                                          else [])
         for name in names:
-            array = _array(getattr(self, name), (n,), f'JointLimits.{name}')
+            array = _array(getattr(self, name), (n,), f'JointLimits.{name}').copy()
             array.setflags(write=False)
             object.__setattr__(self, name, array)
         for i in range(n):
@@ -89,7 +102,7 @@ class JointLimits:
                 raise ParameterError(
                     f'JointLimits: joint {i}: lower limit {self.lower[i]} must be below the '
                     f'upper limit {self.upper[i]}')
-        for name in names[2:]:
+        for name in names:
             values = getattr(self, name)
             if np.any(values <= 0.0):
                 raise ParameterError(
@@ -99,6 +112,11 @@ class JointLimits:
     def size(self) -> int:
         """Return the number of joints."""
         return int(self.lower.shape[0])
+
+    @property
+    def bounded(self) -> NDArray[np.bool_]:
+        """Return which joints have position limits (False: a continuous joint), shape (n,)."""
+        return np.isfinite(self.lower) & np.isfinite(self.upper)
 
 
 def _pinocchio() -> Any:
@@ -110,7 +128,7 @@ def _pinocchio() -> Any:
     return pinocchio
 
 
-def _read_urdf(urdf_xml_or_path: Union[str, os.PathLike]) -> Tuple[str, str]:
+def _read_urdf(urdf_xml_or_path: str | os.PathLike[str]) -> tuple[str, str]:
     """Return the URDF's text and a name for messages (its path, or 'URDF string')."""
     if isinstance(urdf_xml_or_path, str) and urdf_xml_or_path.lstrip().startswith('<'):
         return urdf_xml_or_path, 'URDF string'
@@ -131,8 +149,9 @@ class _Joint:
     child: str
 
 
-def _parse_tree(text: str, source: str) -> Tuple[List[str], Dict[str, _Joint]]:
-    """Return the link names and the joints (by child link) of a URDF, checking its shape."""
+def _parse_tree(text: str,
+                source: str) -> tuple[ElementTree.Element, list[str], dict[str, _Joint]]:
+    """Return the root, the link names and the joints (by child link) of a URDF."""
     try:
         root = ElementTree.fromstring(text)
     except ElementTree.ParseError as error:
@@ -142,7 +161,7 @@ def _parse_tree(text: str, source: str) -> Tuple[List[str], Dict[str, _Joint]]:
     links = [str(link.get('name')) for link in root.findall('link')]
     if not links:
         raise URDFError(f'{source}: no <link> elements')
-    by_child: Dict[str, _Joint] = {}
+    by_child: dict[str, _Joint] = {}
     for element in root.findall('joint'):
         name = element.get('name')
         parent, child = element.find('parent'), element.find('child')
@@ -154,18 +173,18 @@ def _parse_tree(text: str, source: str) -> Tuple[List[str], Dict[str, _Joint]]:
             raise URDFError(f'{source}: link {joint.child!r} is the child of two joints, '
                             f'{by_child[joint.child].name!r} and {name!r}')
         by_child[joint.child] = joint
-    return links, by_child
+    return root, links, by_child
 
 
-def _chain(links: List[str], by_child: Dict[str, _Joint], base_link: str, tip_link: str,
-           source: str) -> List[_Joint]:
+def _chain(links: list[str], by_child: dict[str, _Joint], base_link: str, tip_link: str,
+           source: str) -> list[_Joint]:
     """Return the joints from ``base_link`` down to ``tip_link``, fixed ones included."""
     for role, link in (('base_link', base_link), ('tip_link', tip_link)):
         if link not in links:
             raise ChainError(f'{source}: {role} {link!r} is not a link of the URDF '
                              f'(links: {", ".join(links)})')
     path = [tip_link]
-    joints: List[_Joint] = []
+    joints: list[_Joint] = []
     while path[-1] != base_link and path[-1] in by_child:
         joint = by_child[path[-1]]
         joints.append(joint)
@@ -181,9 +200,24 @@ def _chain(links: List[str], by_child: Dict[str, _Joint], base_link: str, tip_li
     return joints
 
 
+def _unwrap_continuous(root: ElementTree.Element, names: set[str], source: str) -> str:
+    """Return the URDF with the named continuous joints as revolute ones without limits."""
+    for element in root.findall('joint'):
+        if element.get('name') not in names:
+            continue
+        limit = element.find('limit')
+        if limit is None:
+            raise ChainError(f'{source}: continuous joint {element.get("name")!r} has no '
+                             '<limit> with its velocity and effort')
+        element.set('type', 'revolute')
+        limit.set('lower', repr(-_UNBOUNDED_RAD))
+        limit.set('upper', repr(_UNBOUNDED_RAD))
+    return ElementTree.tostring(root, encoding='unicode')
+
+
 class Kinematics:
     """
-    Forward, differential and inverse position kinematics of one chain of a URDF.
+    Forward, differential and inverse kinematics, and dynamics, of one chain of a URDF.
 
     Build it with :meth:`from_urdf`.
 
@@ -194,12 +228,12 @@ class Kinematics:
     limits : JointLimits
         Their limits, from the URDF (acceleration from ``from_urdf``'s argument).
     base_link, tip_link : str
-        The frame positions are expressed in, and the link whose origin they are of.
+        The frame poses are expressed in, and the link whose frame they are of.
 
     """
 
     def __init__(self, pin: Any, model: Any, base_link: str, tip_link: str,
-                 joint_names: Tuple[str, ...], limits: JointLimits) -> None:
+                 joint_names: tuple[str, ...], limits: JointLimits) -> None:
         """Wrap a pinocchio model; use :meth:`from_urdf` instead."""
         self._pin = pin
         self._model = model
@@ -224,19 +258,21 @@ class Kinematics:
         self._q_pin = pin.neutral(model)
         self._zero = np.zeros(model.nv)
         self._identity = np.eye(self._n)
-        # Fast paths for the common case (joint order = pinocchio's, base = world): the IK
-        # loop runs these a few times per sample of a plan.
+        # Fast paths for the common case (joint order = pinocchio's, base = world): the
+        # differential inverse kinematics runs these a few times per sample of a plan.
         self._natural_order = (np.array_equal(self._idx_q, np.arange(self._n))
                                and np.array_equal(self._idx_v, np.arange(self._n))
                                and model.nq == model.nv == self._n)
         self._base_is_world = (np.array_equal(self._base_rotation_t, np.eye(3))
                                and not np.any(self._base_translation))
+        # Gravity acts along -z of the URDF's root link, which base_link may be rotated from.
+        self.gravity_in_base = self._base_rotation_t @ np.asarray(model.gravity.linear)
 
     # -- construction ----------------------------------------------------------------------
     @classmethod
-    def from_urdf(cls, urdf_xml_or_path: Union[str, os.PathLike], base_link: str,
-                  tip_link: str, joint_names: Optional[Sequence[str]] = None,
-                  acceleration_limits: Optional[ArrayLike] = None) -> 'Kinematics':
+    def from_urdf(cls, urdf_xml_or_path: str | os.PathLike[str], base_link: str,
+                  tip_link: str, joint_names: Sequence[str] | None = None,
+                  acceleration_limits: ArrayLike | None = None) -> Kinematics:
         """
         Read the chain ``base_link`` -> ``tip_link`` of a URDF.
 
@@ -251,8 +287,8 @@ class Kinematics:
             The chain's movable joints in the order joint vectors use; default the order from
             base to tip. When given, it must name each of them once, and nothing else.
         acceleration_limits : array_like, shape (n,), optional
-            Joint acceleration limits [rad/s^2] in the order of ``joint_names`` (a URDF has
-            none).
+            Joint acceleration limits [rad/s^2] in ``joint_names`` order (a URDF has none;
+            e.g. the manufacturer's).
 
         Returns
         -------
@@ -264,12 +300,12 @@ class Kinematics:
             The file is missing or unreadable, the XML malformed, or pinocchio rejects it.
         ChainError
             A link or joint is missing, the chain does not connect ``base_link`` to
-            ``tip_link``, a joint on it is of an unsupported type (continuous, planar,
-            floating) or has no usable limits, or ``joint_names`` does not match the chain.
+            ``tip_link``, a joint on it is of an unsupported type (planar, floating) or has no
+            usable limits, or ``joint_names`` does not match the chain.
 
         """
         text, source = _read_urdf(urdf_xml_or_path)
-        links, by_child = _parse_tree(text, source)
+        root, links, by_child = _parse_tree(text, source)
         chain = _chain(links, by_child, base_link, tip_link, source)
         movable = [joint for joint in chain if joint.kind != _FIXED]
         for joint in movable:
@@ -284,6 +320,9 @@ class Kinematics:
         names = chain_names if joint_names is None else tuple(joint_names)
         _check_joint_names(names, chain_names, {j.name for j in by_child.values()},
                            base_link, tip_link, source)
+        continuous = {joint.name for joint in movable if joint.kind == 'continuous'}
+        if continuous:
+            text = _unwrap_continuous(root, continuous, source)
         pin = _pinocchio()
         try:
             full = pin.buildModelFromXML(text)
@@ -292,7 +331,7 @@ class Kinematics:
         locked = [full.getJointId(name) for name in list(full.names)[1:]
                   if name not in chain_names]
         model = (pin.buildReducedModel(full, locked, pin.neutral(full)) if locked else full)
-        limits = _limits(pin, model, names, acceleration_limits, source)
+        limits = _limits(pin, model, names, continuous, acceleration_limits, source)
         return cls(pin, model, base_link, tip_link, names, limits)
 
     # -- kinematics ------------------------------------------------------------------------
@@ -301,10 +340,20 @@ class Kinematics:
         """Return the number of joints n."""
         return self._n
 
-    def _configuration(self, q: ArrayLike, name: str = 'q') -> Any:
-        """Return pinocchio's configuration vector for joint positions ``q`` (n,)."""
-        self._q_pin[self._idx_q] = _array(q, (self._n,), name)
+    def _pin_q(self, q: FloatArray) -> FloatArray:
+        """Return pinocchio's configuration vector for checked joint positions ``q``."""
+        if self._natural_order:
+            return q
+        self._q_pin[self._idx_q] = q
         return self._q_pin
+
+    def _pin_v(self, qd: FloatArray) -> FloatArray:
+        """Return pinocchio's velocity vector for checked joint velocities ``qd``."""
+        if self._natural_order:
+            return qd
+        v = self._zero.copy()
+        v[self._idx_v] = qd
+        return v
 
     def forward(self, q: ArrayLike) -> FloatArray:
         """
@@ -321,14 +370,40 @@ class Kinematics:
             ``[x, y, z]`` in ``base_link`` [m].
 
         """
-        pin = self._pin
-        pin.forwardKinematics(self._model, self._data, self._configuration(q))
-        world = pin.updateFramePlacement(self._model, self._data, self._tip).translation
-        return self._base_rotation_t @ (np.asarray(world) - self._base_translation)
+        return self.forward_pose(q)[0]
 
-    def forward_jacobian(self, q: ArrayLike) -> Tuple[FloatArray, FloatArray]:
+    def forward_pose(self, q: ArrayLike) -> tuple[FloatArray, FloatArray]:
         """
-        Position and Jacobian of the tip at once (one pass of pinocchio).
+        Pose of the tip link.
+
+        Parameters
+        ----------
+        q : array_like, shape (n,)
+            Joint positions [rad] or [m].
+
+        Returns
+        -------
+        position : ndarray, shape (3,)
+            Its origin in ``base_link`` [m].
+        rotation : ndarray, shape (3, 3)
+            Its axes in ``base_link`` (columns).
+
+        """
+        pin = self._pin
+        pin.forwardKinematics(self._model, self._data, self._pin_q(_array(q, (self._n,), 'q')))
+        placement = pin.updateFramePlacement(self._model, self._data, self._tip)
+        return self._in_base(np.asarray(placement.translation), np.asarray(placement.rotation))
+
+    def _in_base(self, position: FloatArray, rotation: FloatArray) -> tuple[FloatArray,
+                                                                            FloatArray]:
+        if self._base_is_world:
+            return position.copy(), rotation.copy()
+        return (self._base_rotation_t @ (position - self._base_translation),
+                self._base_rotation_t @ rotation)
+
+    def forward_jacobian(self, q: ArrayLike) -> tuple[FloatArray, FloatArray]:
+        """
+        Position and position Jacobian of the tip at once (one pass of pinocchio).
 
         Parameters
         ----------
@@ -343,22 +418,43 @@ class Kinematics:
             d position / d q in ``base_link`` [m/rad] or [m/m].
 
         """
-        return self._forward_jacobian(_array(q, (self._n,), 'q'))
+        position, _, jacobian = self._pose_jacobian(_array(q, (self._n,), 'q'))
+        return position, jacobian[:3]
 
-    def _forward_jacobian(self, q: FloatArray) -> Tuple[FloatArray, FloatArray]:
-        """:meth:`forward_jacobian` of a checked ``q``."""
-        if self._natural_order:
-            q_pin = q
-        else:
-            q_pin = self._q_pin
-            q_pin[self._idx_q] = q
-        full = self._pin.computeFrameJacobian(self._model, self._data, q_pin, self._tip,
-                                              self._world)
-        world = self._data.oMf[self._tip].translation
-        if self._base_is_world:
-            return np.array(world), full[:3] if self._natural_order else full[:3, self._idx_v]
-        position = self._base_rotation_t @ (world - self._base_translation)
-        return position, self._base_rotation_t @ full[:3, self._idx_v]
+    def pose_jacobian(self, q: ArrayLike) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """
+        Pose and 6-row Jacobian of the tip at once.
+
+        Parameters
+        ----------
+        q : array_like, shape (n,)
+            Joint positions [rad] or [m].
+
+        Returns
+        -------
+        position : ndarray, shape (3,)
+            Tip position in ``base_link`` [m].
+        rotation : ndarray, shape (3, 3)
+            Tip axes in ``base_link``.
+        jacobian : ndarray, shape (6, n)
+            Rows 0-2: d position / d q [m/rad]; rows 3-5: the angular velocity per unit joint
+            velocity [rad/rad], both in ``base_link``'s axes.
+
+        """
+        return self._pose_jacobian(_array(q, (self._n,), 'q'))
+
+    def _pose_jacobian(self, q: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """:meth:`pose_jacobian` of a checked ``q``."""
+        full = self._pin.computeFrameJacobian(self._model, self._data, self._pin_q(q),
+                                              self._tip, self._world)
+        placement = self._data.oMf[self._tip]
+        jacobian = full if self._natural_order else full[:, self._idx_v]
+        position, rotation = self._in_base(np.asarray(placement.translation),
+                                           np.asarray(placement.rotation))
+        if not self._base_is_world:
+            jacobian = np.vstack((self._base_rotation_t @ jacobian[:3],
+                                  self._base_rotation_t @ jacobian[3:]))
+        return position, rotation, jacobian
 
     def jacobian(self, q: ArrayLike) -> FloatArray:
         """
@@ -379,7 +475,7 @@ class Kinematics:
 
     def jacobian_dot_qd(self, q: ArrayLike, qd: ArrayLike) -> FloatArray:
         """
-        Compute the velocity-product acceleration ``Jdot(q, qd) qd`` of the tip.
+        Compute the velocity-product acceleration ``Jdot(q, qd) qd`` of the tip's position.
 
         Parameters
         ----------
@@ -395,24 +491,44 @@ class Kinematics:
             [m/s^2], so that ``a = J qdd + Jdot qd``.
 
         """
-        return self._jacobian_dot_qd(_array(q, (self._n,), 'q'), _array(qd, (self._n,), 'qd'))
+        return self.spatial_jacobian_dot_qd(q, qd)[:3]
 
-    def _jacobian_dot_qd(self, q: FloatArray, qd: FloatArray) -> FloatArray:
-        """:meth:`jacobian_dot_qd` of checked arguments."""
+    def spatial_jacobian_dot_qd(self, q: ArrayLike, qd: ArrayLike) -> FloatArray:
+        """
+        Compute ``Jdot(q, qd) qd`` of the 6-row Jacobian of :meth:`pose_jacobian`.
+
+        Parameters
+        ----------
+        q : array_like, shape (n,)
+            Joint positions [rad] or [m].
+        qd : array_like, shape (n,)
+            Joint velocities [rad/s] or [m/s].
+
+        Returns
+        -------
+        ndarray, shape (6,)
+            The tip origin's acceleration [m/s^2] over the angular acceleration [rad/s^2] of
+            the tip when the joint accelerations are zero, in ``base_link``.
+
+        """
+        return self._spatial_jacobian_dot_qd(_array(q, (self._n,), 'q'),
+                                             _array(qd, (self._n,), 'qd'))
+
+    def _spatial_jacobian_dot_qd(self, q: FloatArray, qd: FloatArray) -> FloatArray:
+        """:meth:`spatial_jacobian_dot_qd` of checked arguments."""
         pin = self._pin
-        if self._natural_order:
-            q_pin, v = q, qd
-        else:
-            q_pin, v = self._q_pin, self._zero.copy()
-            q_pin[self._idx_q] = q
-            v[self._idx_v] = qd
-        pin.forwardKinematics(self._model, self._data, q_pin, v, self._zero)
+        pin.forwardKinematics(self._model, self._data, self._pin_q(q), self._pin_v(qd),
+                              self._zero)
         acceleration = pin.getFrameClassicalAcceleration(self._model, self._data, self._tip,
-                                                         self._world).linear
+                                                         self._world)
+        both = np.concatenate((np.asarray(acceleration.linear),
+                               np.asarray(acceleration.angular)))
         if self._base_is_world:
-            return np.array(acceleration)
-        return self._base_rotation_t @ np.asarray(acceleration)
+            return both
+        return np.concatenate((self._base_rotation_t @ both[:3],
+                               self._base_rotation_t @ both[3:]))
 
+    # -- dynamics --------------------------------------------------------------------------
     def inverse_dynamics(self, q: ArrayLike, qd: ArrayLike, qdd: ArrayLike) -> FloatArray:
         """
         Joint torques that produce ``qdd`` at ``(q, qd)`` under gravity (-z of the root link).
@@ -425,26 +541,52 @@ class Kinematics:
         Returns
         -------
         ndarray, shape (n,)
-            Torques [N m] (forces [N] for prismatic joints), from the URDF's inertias.
+            Torques [N m] (forces [N] for prismatic joints), from the URDF's inertias (RNEA).
 
         """
-        v = self._zero.copy()
-        a = self._zero.copy()
-        v[self._idx_v] = _array(qd, (self._n,), 'qd')
-        a[self._idx_v] = _array(qdd, (self._n,), 'qdd')
-        tau = self._pin.rnea(self._model, self._data, self._configuration(q), v, a)
-        return np.asarray(tau)[self._idx_v].copy()
+        n = self._n
+        tau = self._pin.rnea(self._model, self._data, self._pin_q(_array(q, (n,), 'q')).copy(),
+                             self._pin_v(_array(qd, (n,), 'qd')).copy(),
+                             self._pin_v(_array(qdd, (n,), 'qdd')).copy())
+        tau = np.asarray(tau)
+        return tau.copy() if self._natural_order else tau[self._idx_v].copy()
+
+    def forward_dynamics(self, q: ArrayLike, qd: ArrayLike, tau: ArrayLike) -> FloatArray:
+        """
+        Joint accelerations that torques ``tau`` produce at ``(q, qd)`` under gravity (ABA).
+
+        Parameters
+        ----------
+        q, qd : array_like, shape (n,)
+            Joint positions [rad] and velocities [rad/s].
+        tau : array_like, shape (n,)
+            Joint torques [N m] (forces [N]).
+
+        Returns
+        -------
+        ndarray, shape (n,)
+            [rad/s^2] ([m/s^2]).
+
+        """
+        n = self._n
+        qdd = self._pin.aba(self._model, self._data, self._pin_q(_array(q, (n,), 'q')).copy(),
+                            self._pin_v(_array(qd, (n,), 'qd')).copy(),
+                            self._pin_v(_array(tau, (n,), 'tau')).copy())
+        qdd = np.asarray(qdd)
+        return qdd.copy() if self._natural_order else qdd[self._idx_v].copy()
 
     # -- inverse kinematics ----------------------------------------------------------------
     def inverse(self, position: ArrayLike, q_seed: ArrayLike, tolerance_m: float = 1e-6,
-                restarts: bool = True, max_iterations: int = 100) -> FloatArray:
+                restarts: bool = True, max_iterations: int = 100,
+                rotation: ArrayLike | None = None, tolerance_rad: float = 1e-6,
+                orientation_length_m: float = 0.1) -> FloatArray:
         """
-        Joint positions within the limits that put the tip at ``position``.
+        Joint positions within the limits that put the tip at ``position`` (and ``rotation``).
 
         Damped least squares (Levenberg-Marquardt), warm-started at ``q_seed`` and kept inside
         the position limits, so that a seed near the previous solution stays on its branch.
-        Only when that fails and ``restarts`` is set, it starts again from a grid of seeds and
-        keeps the solution nearest ``q_seed``.
+        Only when that fails and ``restarts`` is set, it starts again from seeds spread over
+        the joint ranges and keeps the solution nearest ``q_seed``.
 
         Parameters
         ----------
@@ -458,6 +600,13 @@ class Kinematics:
             Try other seeds when the warm start does not reach the target.
         max_iterations : int
             Iterations per seed.
+        rotation : array_like, shape (3, 3), optional
+            Target axes of the tip in ``base_link``; None: the position alone.
+        tolerance_rad : float
+            Largest accepted angle between the tip's axes and ``rotation`` [rad].
+        orientation_length_m : float
+            How many metres of position error a radian of orientation error weighs as in the
+            least squares [m/rad].
 
         Returns
         -------
@@ -467,76 +616,100 @@ class Kinematics:
         Raises
         ------
         UnreachableError
-            Naming the point, the distance of the nearest point reached, and the joints that
+            Naming the pose, the distance of the nearest pose reached, and the joints that
             ended at a limit.
 
         """
         target = _array(position, (3,), 'position')
         seed = _array(q_seed, (self._n,), 'q_seed')
-        if not (math.isfinite(tolerance_m) and tolerance_m > 0.0):
-            raise ParameterError(f'tolerance_m: expected a distance > 0 [m], got {tolerance_m}')
-        return self._inverse(target, seed, tolerance_m, restarts, max_iterations)[0]
+        goal_rotation = None if rotation is None else _array(rotation, (3, 3), 'rotation')
+        for name, value in (('tolerance_m', tolerance_m), ('tolerance_rad', tolerance_rad),
+                            ('orientation_length_m', orientation_length_m)):
+            if not (math.isfinite(value) and value > 0.0):
+                raise ParameterError(f'{name}: expected a value > 0, got {value}')
+        return self._inverse(target, seed, tolerance_m, restarts, max_iterations,
+                             goal_rotation, tolerance_rad, orientation_length_m)[0]
 
     def _inverse(self, target: FloatArray, seed: FloatArray, tolerance_m: float,
-                 restarts: bool, max_iterations: int = 100) -> Tuple[FloatArray, FloatArray]:
-        """:meth:`inverse` of checked arguments; return the solution and its Jacobian."""
+                 restarts: bool, max_iterations: int = 100,
+                 rotation: FloatArray | None = None, tolerance_rad: float = 1e-6,
+                 length: float = 0.1) -> tuple[FloatArray, FloatArray]:
+        """:meth:`inverse` of checked arguments; return the solution and its task Jacobian."""
         seed = np.minimum(np.maximum(seed, self.limits.lower), self.limits.upper)
-        q, jac, error = self._solve(target, seed, tolerance_m, max_iterations)
-        if error <= tolerance_m:
+        q, jac, errors = self._solve(target, rotation, seed, tolerance_m, tolerance_rad,
+                                     length, max_iterations)
+        if errors[0] <= tolerance_m and errors[1] <= tolerance_rad:
             return q, jac
         if not restarts:
-            raise UnreachableError(self._unreachable_message(target, q, error))
-        best_q, best_error = q, error
+            raise UnreachableError(self._unreachable_message(target, rotation, q, errors))
+        best_q, best_errors = q, errors
         solutions = []
-        for start in self._restart_seeds():
-            q, jac, error = self._solve(target, start, tolerance_m, max_iterations)
-            if error <= tolerance_m:
+        for start in self._restart_seeds(seed):
+            q, jac, errors = self._solve(target, rotation, start, tolerance_m, tolerance_rad,
+                                         length, max_iterations)
+            if errors[0] <= tolerance_m and errors[1] <= tolerance_rad:
                 solutions.append((q, jac))
-            elif error < best_error:
-                best_q, best_error = q, error
+            elif errors[0] + length * errors[1] < best_errors[0] + length * best_errors[1]:
+                best_q, best_errors = q, errors
         if not solutions:
-            raise UnreachableError(self._unreachable_message(target, best_q, best_error))
+            raise UnreachableError(self._unreachable_message(target, rotation, best_q,
+                                                             best_errors))
         return min(solutions, key=lambda s: float(np.sum((s[0] - seed) ** 2)))
 
-    def _solve(self, target: FloatArray, q: FloatArray, tolerance_m: float,
-               max_iterations: int) -> Tuple[FloatArray, FloatArray, float]:
-        """Levenberg-Marquardt from ``q``; return the end point, its Jacobian and distance."""
+    def _task_residual(self, q: FloatArray, target: FloatArray, rotation: FloatArray | None,
+                       length: float) -> tuple[FloatArray, FloatArray, float, float]:
+        """Return the weighted residual, its Jacobian, and the position and angle errors."""
+        position, axes, jacobian = self._pose_jacobian(q)
+        residual = target - position
+        distance = math.sqrt(float(residual @ residual))
+        if rotation is None:
+            return residual, jacobian[:3], distance, 0.0
+        turn = np.asarray(self._pin.log3(rotation @ axes.T))
+        angle = math.sqrt(float(turn @ turn))
+        return (np.concatenate((residual, length * turn)),
+                np.vstack((jacobian[:3], length * jacobian[3:])), distance, angle)
+
+    def _solve(self, target: FloatArray, rotation: FloatArray | None, q: FloatArray,
+               tolerance_m: float, tolerance_rad: float, length: float,
+               max_iterations: int) -> tuple[FloatArray, FloatArray, tuple[float, float]]:
+        """Levenberg-Marquardt from ``q``; return the end point, its Jacobian and errors."""
         lower, upper = self.limits.lower, self.limits.upper
         # Converge well below the tolerance: Newton's last step costs one Jacobian and makes
         # the joint velocities of a plan consistent with its positions to rounding.
-        goal = (1e-3 * tolerance_m) ** 2
+        goal = (1e-3 * min(tolerance_m, length * tolerance_rad)) ** 2
         identity = self._identity
-        position, jac = self._forward_jacobian(q)
-        residual = target - position
+        residual, jac, distance, angle = self._task_residual(q, target, rotation, length)
         error2 = float(residual @ residual)
         damping = 1e-9
         for _ in range(max_iterations):
             if error2 <= goal:
                 break
             # LAPACK's Cholesky solve directly: numpy's solve costs six times as much on these
-            # n x n systems, and this runs a few times per sample of every plan.
+            # n x n systems.
             _, step, info = lapack.dposv(jac.T @ jac + damping * identity, jac.T @ residual)
             if info != 0:
                 break               # not positive definite: values not finite
             candidate = np.minimum(np.maximum(q + step, lower), upper)
             if float(np.abs(candidate - q).max()) < 1e-15:
                 break               # at a limit or a stationary point: nothing to gain
-            position, candidate_jac = self._forward_jacobian(candidate)
-            candidate_residual = target - position
-            candidate_error2 = float(candidate_residual @ candidate_residual)
+            found = self._task_residual(candidate, target, rotation, length)
+            candidate_error2 = float(found[0] @ found[0])
             if candidate_error2 < error2:
-                q, jac, residual, error2 = candidate, candidate_jac, candidate_residual, \
-                    candidate_error2
+                q = candidate
+                residual, jac, distance, angle = found
+                error2 = candidate_error2
                 damping = max(damping * 0.1, 1e-12)
             else:
                 damping *= 10.0
                 if damping > 1e6:
-                    break           # no descent left: the nearest point the seed leads to
-        return q.copy(), jac, math.sqrt(error2)
+                    break           # no descent left: the nearest pose the seed leads to
+        return q.copy(), jac, (distance, angle)
 
-    def _restart_seeds(self) -> List[FloatArray]:
+    def _restart_seeds(self, seed: FloatArray) -> list[FloatArray]:
         """Return seeds spread over the joint ranges (a grid, or seeded random for n > 4)."""
-        lower, upper = self.limits.lower, self.limits.upper
+        # A continuous joint has no range: its seeds spread over one turn about the seed.
+        lower = np.where(self.limits.bounded, self.limits.lower, seed - math.pi)
+        upper = np.where(self.limits.bounded, self.limits.upper, seed + math.pi)
         if self._n <= 4:
             fractions = (1.0 / 6.0, 0.5, 5.0 / 6.0)
             return [lower + np.array(f) * (upper - lower)
@@ -544,20 +717,24 @@ class Kinematics:
         rng = np.random.default_rng(0)
         return [lower + rng.uniform(size=self._n) * (upper - lower) for _ in range(81)]
 
-    def _unreachable_message(self, target: FloatArray, q: FloatArray, error: float) -> str:
+    def _unreachable_message(self, target: FloatArray, rotation: FloatArray | None,
+                             q: FloatArray, errors: tuple[float, float]) -> str:
         nearest = self.forward(q)
         at_limit = [f'{name!r} at its {side} limit {limit:.4g}'
                     for name, value, low, high in zip(self.joint_names, q, self.limits.lower,
                                                       self.limits.upper)
                     for side, limit in (('lower', low), ('upper', high))
-                    if abs(value - limit) <= 1e-9 * max(1.0, abs(limit))]
+                    if math.isfinite(limit) and abs(value - limit) <= 1e-9 * max(1.0,
+                                                                                 abs(limit))]
         note = f'; joints {", ".join(at_limit)}' if at_limit else ''
-        return (f'point {np.round(target, 6).tolist()} [m] is {error:.4g} m out of reach of '
-                f'the chain {self.base_link} -> {self.tip_link} (nearest point reached '
+        what = 'point' if rotation is None else 'pose at point'
+        turn = '' if rotation is None else f' and {math.degrees(errors[1]):.3g} deg'
+        return (f'{what} {np.round(target, 6).tolist()} [m] is {errors[0]:.4g} m{turn} out of '
+                f'reach of the chain {self.base_link} -> {self.tip_link} (nearest point reached '
                 f'{np.round(nearest, 6).tolist()} m{note})')
 
 
-def _check_joint_names(names: Tuple[str, ...], chain_names: Tuple[str, ...], all_names: set,
+def _check_joint_names(names: tuple[str, ...], chain_names: tuple[str, ...], all_names: set[str],
                        base_link: str, tip_link: str, source: str) -> None:
     """Check that ``names`` lists each movable joint of the chain once, and nothing else."""
     chain = f'{base_link} -> {tip_link} (joints {", ".join(chain_names)})'
@@ -577,18 +754,21 @@ def _check_joint_names(names: Tuple[str, ...], chain_names: Tuple[str, ...], all
                          f'from the chain {chain}')
 
 
-def _limits(pin: Any, model: Any, names: Tuple[str, ...],
-            acceleration_limits: Optional[ArrayLike], source: str) -> JointLimits:
+def _limits(pin: Any, model: Any, names: tuple[str, ...], continuous: set[str],
+            acceleration_limits: ArrayLike | None, source: str) -> JointLimits:
     """Read the joints' limits from the pinocchio model, checking them joint by joint."""
-    values: Dict[str, List[float]] = {'lower': [], 'upper': [], 'velocity': [], 'effort': []}
+    values: dict[str, list[float]] = {'lower': [], 'upper': [], 'velocity': [], 'effort': []}
     for name in names:
         joint = model.joints[model.getJointId(name)]
         if joint.nq != 1 or joint.nv != 1:
             raise ChainError(f'{source}: joint {name!r} has {joint.nq} coordinates, expected 1')
         i, k = joint.idx_q, joint.idx_v
         lower, upper = float(model.lowerPositionLimit[i]), float(model.upperPositionLimit[i])
+        if name in continuous:
+            lower, upper = -math.inf, math.inf
         velocity, effort = float(model.velocityLimit[k]), float(model.effortLimit[k])
-        if not (math.isfinite(lower) and math.isfinite(upper) and lower < upper):
+        if name not in continuous and not (math.isfinite(lower) and math.isfinite(upper)
+                                           and lower < upper):
             raise ChainError(f'{source}: joint {name!r}: position limits {lower} .. {upper}: '
                              f'expected finite lower < upper in its <limit>')
         for what, value in (('velocity', velocity), ('effort', effort)):

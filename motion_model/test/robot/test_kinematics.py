@@ -239,9 +239,15 @@ def test_joint_names_that_do_not_match_the_chain_are_refused(urdf_text):
 
 
 def test_unsupported_joints_and_bad_limits_are_refused(urdf_text):
+    planar = urdf_text.replace('name="elbow" type="revolute"', 'name="elbow" type="planar"')
+    with pytest.raises(ChainError, match="joint 'elbow' on the chain is of type 'planar'; "
+                                         'supported: revolute, continuous, prismatic'):
+        Kinematics.from_urdf(planar, 'base_link', 'hand')
     continuous = urdf_text.replace('name="elbow" type="revolute"',
-                                   'name="elbow" type="continuous"')
-    with pytest.raises(ChainError, match="joint 'elbow' on the chain is of type 'continuous'"):
+                                   'name="elbow" type="continuous"').replace(
+        '<limit lower="-3.0" upper="3.0" velocity="15.0" effort="40.0"/>', '')
+    with pytest.raises(ChainError, match="continuous joint 'elbow' has no <limit> with its "
+                                         'velocity and effort'):
         Kinematics.from_urdf(continuous, 'base_link', 'hand')
     no_speed = urdf_text.replace('velocity="15.0"', 'velocity="0"')
     with pytest.raises(ChainError, match=r"joint 'elbow': velocity limit 0.0: expected > 0"):
