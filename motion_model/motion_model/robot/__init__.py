@@ -4,8 +4,10 @@ The robot side, ROS-free: URDF kinematics, joint plans within limits, JTC-style 
 ``kinematics`` reads a chain from a URDF (pinocchio, imported on first use);
 ``differential_ik`` turns a Cartesian plan of the hand (its position, and its orientation when
 one is planned) into a joint trajectory, resolving a redundant arm's self-motion;
-``joint_plan`` checks or retimes it against the joint limits; ``interpolation`` checks and follows joint trajectories as ros2_control's
-JointTrajectoryController does. The simulated arm's URDF is ``planar_arm_urdf()``.
+``joint_plan`` checks or retimes it against the joint limits; ``interpolation`` checks and
+follows joint trajectories as ros2_control's JointTrajectoryController does. The simulated
+planar arm's URDF is ``planar_arm_urdf()``; real arms' come from their ``robot_description``,
+or from ``descriptions.example_robot_data()``.
 """
 
 import pathlib
