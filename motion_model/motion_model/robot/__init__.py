@@ -16,7 +16,8 @@ from motion_model.robot.differential_ik import Orientation, Redundancy, to_joint
 from motion_model.robot.errors import (ChainError, LimitError, ParameterError, RobotError,
                                        TrajectoryError, UnreachableError, URDFError)
 from motion_model.robot.interpolation import (JointState, JointTrajectory,
-                                              JointTrajectoryFollower, validate_trajectory)
+                                              JointTrajectoryFollower, spline_samples,
+                                              validate_trajectory)
 from motion_model.robot.joint_plan import (check_limits, joint_torques, JointPlan,
                                            require_within, retime, Violation)
 from motion_model.robot.kinematics import JointLimits, Kinematics
@@ -26,6 +27,7 @@ __all__ = ['RobotError', 'ParameterError', 'URDFError', 'ChainError', 'Unreachab
            'Violation', 'Orientation', 'Redundancy', 'to_joint_trajectory', 'joint_torques',
            'check_limits', 'require_within', 'retime',
            'JointState', 'JointTrajectory', 'JointTrajectoryFollower', 'validate_trajectory',
+           'spline_samples',
            'planar_arm_urdf', 'PLANAR_ARM_BASE_LINK', 'PLANAR_ARM_TIP_LINK']
 
 #: Base and tip links of the simulated arm's URDF.

@@ -20,7 +20,8 @@ from motion_model.robot.errors import TrajectoryError
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-__all__ = ['JointState', 'JointTrajectory', 'JointTrajectoryFollower', 'validate_trajectory']
+__all__ = ['JointState', 'JointTrajectory', 'JointTrajectoryFollower', 'validate_trajectory',
+           'spline_samples']
 
 FloatArray = NDArray[np.float64]
 
@@ -226,6 +227,57 @@ def _coefficients(duration: FloatArray, q0: FloatArray, v0: FloatArray, a0: Floa
             2.0 * t2 * t2)
         c[:, 5] = (12.0 * h - 6.0 * (v1 + v0) * t + (a1 - a0) * t2) / (2.0 * t2 * t2 * t)
     return c
+
+
+def spline_samples(times: ArrayLike, positions: ArrayLike, velocities: ArrayLike,
+                   accelerations: ArrayLike,
+                   rate_hz: float) -> Tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+    """
+    Sample what a controller plays between the points of a trajectory, at its update rate.
+
+    The quintic segments a JointTrajectoryController interpolates between points that carry
+    positions, velocities and accelerations, evaluated on a grid of ``rate_hz`` from the first
+    point's time (every point's time included), so that a limit check sees what the joints
+    will do between the points, not only at them.
+
+    Parameters
+    ----------
+    times : array_like, shape (k,)
+        The points' times [s], increasing, k >= 2.
+    positions, velocities, accelerations : array_like, shape (k, n)
+        At the points [rad], [rad/s], [rad/s^2].
+    rate_hz : float
+        The controller's update rate [Hz].
+
+    Returns
+    -------
+    t : ndarray, shape (m,)
+        The sample times [s].
+    q, qd, qdd : ndarray, shape (m, n)
+        Positions, velocities and accelerations of the spline there.
+
+    """
+    t = np.asarray(times, dtype=float)
+    q, qd, qdd = (np.asarray(values, dtype=float)
+                  for values in (positions, velocities, accelerations))
+    if t.ndim != 1 or t.shape[0] < 2 or q.shape != (t.shape[0], q.shape[-1]) \
+            or qd.shape != q.shape or qdd.shape != q.shape:
+        raise TrajectoryError(f'spline_samples: expected k >= 2 times and (k, n) values, got '
+                              f'{t.shape}, {q.shape}, {qd.shape}, {qdd.shape}')
+    if not (math.isfinite(rate_hz) and rate_hz > 0.0):
+        raise TrajectoryError(f'spline_samples: rate_hz {rate_hz}: expected > 0 [Hz]')
+    grid = t[0] + np.arange(int(math.floor((t[-1] - t[0]) * rate_hz + 1e-9)) + 1) / rate_hz
+    samples = np.union1d(grid, t)
+    segment = np.clip(np.searchsorted(t, samples, side='right') - 1, 0, t.shape[0] - 2)
+    coefs = _coefficients(np.diff(t)[:, None], q[:-1], qd[:-1], qdd[:-1], q[1:], qd[1:],
+                          qdd[1:], 5)[segment]                      # (m, 6, n)
+    tau = (samples - t[segment])[:, None]
+    powers = tau ** np.arange(6)                                    # (m, 6)
+    position = np.einsum('mp,mpn->mn', powers, coefs)
+    rate = np.einsum('mp,mpn->mn', powers[:, :5] * np.arange(1, 6), coefs[:, 1:])
+    curve = np.einsum('mp,mpn->mn', powers[:, :4] * np.array([2.0, 6.0, 12.0, 20.0]),
+                      coefs[:, 2:])
+    return samples, position, rate, curve
 
 
 class JointTrajectoryFollower:

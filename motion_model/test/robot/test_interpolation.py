@@ -2,8 +2,8 @@
 
 import math
 
-from motion_model.robot import (JointState, JointTrajectoryFollower, TrajectoryError,
-                                validate_trajectory)
+from motion_model.robot import (JointState, JointTrajectoryFollower, spline_samples,
+                                TrajectoryError, validate_trajectory)
 import numpy as np
 from numpy.testing import assert_allclose
 import pytest
@@ -235,3 +235,22 @@ def test_every_bad_trajectory_is_refused_with_its_reason(change, message):
         validate_trajectory(NAMES, arguments['names'], arguments['times'],
                             arguments['positions'], arguments['velocities'],
                             arguments['accelerations'])
+
+
+def test_spline_samples_are_what_the_follower_plays_between_the_points():
+    rng = np.random.default_rng(3)
+    times = np.cumsum(rng.uniform(0.01, 0.03, 12))
+    q, qd, qdd = (rng.uniform(-1.0, 1.0, (12, 3)) for _ in range(3))
+    follower = JointTrajectoryFollower(('a', 'b', 'c'), initial_positions=q[0])
+    follower.set_trajectory(5.0, times - times[0], q, qd, qdd, now=5.0)
+    t, position, rate, curve = spline_samples(times, q, qd, qdd, 1000.0)
+    assert t[0] == times[0] and t[-1] == times[-1]
+    assert np.all(np.isin(times, t))            # every point's time is a sample
+    assert np.max(np.diff(t)) <= 1e-3 + 1e-12
+    for i in range(0, t.shape[0], 7):
+        expected = follower.sample(5.0 + t[i] - times[0])
+        assert_allclose(position[i], expected[0], atol=1e-9)
+        assert_allclose(rate[i], expected[1], atol=1e-7)
+        assert_allclose(curve[i], expected[2], atol=1e-5)
+    with pytest.raises(TrajectoryError, match='expected k >= 2 times'):
+        spline_samples(times[:1], q[:1], qd[:1], qdd[:1], 1000.0)
