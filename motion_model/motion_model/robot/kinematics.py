@@ -575,6 +575,19 @@ class Kinematics:
         qdd = np.asarray(qdd)
         return qdd.copy() if self._natural_order else qdd[self._idx_v].copy()
 
+    def _dynamics_terms(self, q: FloatArray, qd: FloatArray, qdd: FloatArray | None,
+                        tau: FloatArray | None) -> FloatArray:
+        """RNEA (``tau`` None) or ABA (``qdd`` None) of checked arrays: a simulator's hot path."""
+        pin, model, data = self._pin, self._model, self._data
+        if self._natural_order:
+            if tau is None:
+                return np.asarray(pin.rnea(model, data, q, qd, qdd))
+            return np.asarray(pin.aba(model, data, q, qd, tau))
+        q_pin, v = self._pin_q(q), self._pin_v(qd)
+        if tau is None:
+            return np.asarray(pin.rnea(model, data, q_pin, v, self._pin_v(qdd)))[self._idx_v]
+        return np.asarray(pin.aba(model, data, q_pin, v, self._pin_v(tau)))[self._idx_v]
+
     # -- inverse kinematics ----------------------------------------------------------------
     def inverse(self, position: ArrayLike, q_seed: ArrayLike, tolerance_m: float = 1e-6,
                 restarts: bool = True, max_iterations: int = 100,
