@@ -18,6 +18,7 @@ a non-empty ``event`` names a world event at that row's time (a row may hold onl
 from __future__ import annotations
 
 import csv
+import dataclasses
 from dataclasses import dataclass, field
 import io
 import math
@@ -28,6 +29,7 @@ from typing import Any, Dict, List, Mapping, Optional, Sequence, Tuple, Union
 
 from motion_model.core import basis_derivative, ModelError, PhaseModel, TaskModel
 from motion_model.core.execution import demonstrated_final_velocity
+from motion_model.core.retarget import Retarget
 from motion_model.core.segmentation import (AccelerationBelow, Criterion, EventCriterion,
                                             PhaseSpec, PositionReached, Segment,
                                             segment_recording, SegmentationError, TaskSpec,
@@ -52,6 +54,7 @@ __all__ = [
     'describe_criterion',
     'train',
     'train_files',
+    'retargeted_recording',
 ]
 
 FloatArray = NDArray[np.float64]
@@ -205,6 +208,20 @@ class TrainingResult:
 
 
 # -- recordings ------------------------------------------------------------------------------
+def retargeted_recording(recording: Recording, retarget: Retarget) -> Recording:
+    """Return a recording mapped by ``retarget``: positions scaled and moved, times stretched.
+
+    Times stretch about the first sample, so stamps stay near the recording's; the world's
+    events move with them.
+    """
+    start = float(recording.times[0]) if recording.times.size else 0.0
+    events = tuple((float(retarget.times(event[0], start)),) + tuple(event[1:])
+                   for event in recording.events)
+    return dataclasses.replace(recording, times=retarget.times(recording.times, start),
+                               positions=retarget.positions(recording.positions),
+                               events=events)
+
+
 def _csv_error(path: PathLike, line: int, message: str) -> TrainingError:
     return TrainingError(f'{os.fspath(path)} line {line}: {message}')
 
@@ -488,6 +505,9 @@ def train(recordings: Sequence[Recording], spec: TaskSpec, *, robust: bool = Tru
     if not recordings:
         raise TrainingError('no recording given: expected at least one bag or CSV file')
     started = time.perf_counter()
+    if spec.retarget is not None and not spec.retarget.is_identity:
+        # The task is the demonstrated one scaled onto a robot: so are its recordings.
+        recordings = [retargeted_recording(rec, spec.retarget) for rec in recordings]
     phases = {p.name: PhaseTraining(spec=p) for p in spec.phases}
     collected: Dict[str, Tuple[List[Any], List[FloatArray]]] = {p.name: ([], [])
                                                                 for p in spec.phases}

@@ -15,6 +15,7 @@ from motion_model.core.segmentation.filter import CausalDifferentiator, Kinemati
 from motion_model.core.segmentation.machine import (Boundary, END, FINISHED, PhaseStateMachine,
                                                     RUNNING, Segment, segment_recording, START,
                                                     SYNCHRONISING)
+from motion_model.core.segmentation.retargeting import compose, retargeted
 from motion_model.core.segmentation.spec import (AccelerationBelow, COMPONENTS, CRITERIA,
                                                  Criterion, EventCriterion, FilterSpec,
                                                  FORMAT_VERSION, PhaseSpec, PositionReached,
@@ -26,5 +27,5 @@ __all__ = [
     'EventCriterion', 'VelocitySignChange', 'TauComplete', 'Timeout', 'CRITERIA', 'COMPONENTS',
     'FORMAT_VERSION', 'PhaseStateMachine', 'segment_recording', 'Boundary', 'Segment', 'START',
     'END', 'SYNCHRONISING', 'RUNNING', 'FINISHED', 'CausalDifferentiator', 'KinematicEstimate',
-    'SegmentationError', 'TaskSpecError', 'SampleError',
+    'SegmentationError', 'TaskSpecError', 'SampleError', 'retargeted', 'compose',
 ]

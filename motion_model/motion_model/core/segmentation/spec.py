@@ -39,6 +39,8 @@ import os
 from typing import Any, ClassVar, Dict, List, Mapping, Optional, Sequence, Tuple, Union
 
 from motion_model.core.constraints import FREE_DURATION
+from motion_model.core.errors import InputError
+from motion_model.core.retarget import Retarget
 from motion_model.core.segmentation.errors import TaskSpecError
 import yaml
 
@@ -279,6 +281,10 @@ class TaskSpec:
         Target name -> fixed point ``(x, y, z)`` [m] (NaN where not given) or None (runtime).
     source : str
         Where the spec was read from (for messages).
+    retarget : motion_model.core.retarget.Retarget, optional
+        The task is a demonstrated one scaled onto a robot (see
+        :func:`motion_model.core.segmentation.retargeted`): recordings are in the
+        demonstration's units and are mapped by it before they are segmented.
 
     """
 
@@ -292,6 +298,7 @@ class TaskSpec:
     filter_spec: FilterSpec = FilterSpec()
     targets: Dict[str, Optional[Point]] = field(default_factory=dict, hash=False)
     source: str = '<memory>'
+    retarget: Optional[Retarget] = None
 
     @property
     def phase_names(self) -> Tuple[str, ...]:
@@ -371,6 +378,7 @@ class TaskSpec:
             'targets': {name: None if point is None else _point_to_dict(point)
                         for name, point in self.targets.items()},
             'phases': [_phase_to_dict(p) for p in self.phases],
+            **({} if self.retarget is None else {'retarget': self.retarget.to_dict()}),
         }
 
 
@@ -448,6 +456,10 @@ TASK_KEYS: Tuple[Key, ...] = (
         'or a phase name.', default={}),
     Key('phases', 'list', 'The phases in order, unique names (see `phases[]`).',
         required=True),
+    Key('retarget', 'mapping', 'The task is a demonstrated one scaled onto a robot: '
+        '`{scale, time_scale, origin: [x, y, z], to: [x, y, z]}` (`motion-model retarget` '
+        'writes it, with every number of the file scaled by its unit); recordings are in the '
+        "demonstration's units and are mapped by it before they are segmented."),
 )
 #: ``topics``.
 TOPIC_KEYS: Tuple[Key, ...] = (
@@ -900,6 +912,12 @@ def _parse_task(data: Any, source: str) -> TaskSpec:
     if clash:
         raise (where / 'targets').error(f'{", ".join(clash)}: a target may not share a name '
                                         'with a phase')
+    retarget = None
+    if top.get('retarget') is not None:
+        try:
+            retarget = Retarget.from_dict(top['retarget'])
+        except InputError as error:
+            raise (where / 'retarget').error(str(error)) from None
     return TaskSpec(name=name, phases=phases, frame=frame, cyclic=cyclic, n_samples=n_samples,
                     pose_topic=pose_topic, events_topic=events_topic, filter_spec=filter_spec,
-                    targets=targets, source=source)
+                    targets=targets, source=source, retarget=retarget)
