@@ -297,10 +297,9 @@ class SerialArm:
             :class:`SerialArmParams`); None: the reference's own.
         """
         x = np.asarray(position, dtype=float).reshape(1, 3)
-        v = np.zeros((1, 3)) if velocity is None else np.asarray(velocity,
-                                                                  dtype=float).reshape(1, 3)
-        a = np.zeros((1, 3)) if acceleration is None else np.asarray(
-            acceleration, dtype=float).reshape(1, 3)
+        zero = np.zeros((1, 3))
+        v = zero if velocity is None else np.asarray(velocity, dtype=float).reshape(1, 3)
+        a = zero if acceleration is None else np.asarray(acceleration, dtype=float).reshape(1, 3)
         orientation = None
         if self._orient:
             axes = (self.kinematics.forward_pose(self._q_ref)[1] if rotation is None
@@ -321,7 +320,8 @@ class SerialArm:
             f = s / dt
             f2, f3 = f * f, f * f * f
             h00, h10, h01, h11 = 2 * f3 - 3 * f2 + 1, f3 - 2 * f2 + f, -2 * f3 + 3 * f2, f3 - f2
-            d00, d10, d01, d11 = 6 * f2 - 6 * f, 3 * f2 - 4 * f + 1, -6 * f2 + 6 * f, 3 * f2 - 2 * f
+            d00, d10 = 6 * f2 - 6 * f, 3 * f2 - 4 * f + 1
+            d01, d11 = -6 * f2 + 6 * f, 3 * f2 - 2 * f
             return (h00 * q0 + h10 * dt * qd0 + h01 * q1 + h11 * dt * qd1,
                     (d00 * q0 + d01 * q1) / dt + d10 * qd0 + d11 * qd1, qdd1)
 
