@@ -406,7 +406,7 @@ class JointSpace:
 
 
 def _subset(plan: JointPlan, rows: NDArray[np.intp]) -> JointPlan:
-    arrays = [np.asarray(a)[rows] for a in (plan.times, plan.positions, plan.velocities,
-                                            plan.accelerations)]
     manipulability = None if plan.manipulability is None else plan.manipulability[rows]
-    return JointPlan(plan.joint_names, *arrays, manipulability=manipulability)
+    return JointPlan(plan.joint_names, np.asarray(plan.times)[rows],
+                     np.asarray(plan.positions)[rows], np.asarray(plan.velocities)[rows],
+                     np.asarray(plan.accelerations)[rows], manipulability)

@@ -575,18 +575,21 @@ class Kinematics:
         qdd = np.asarray(qdd)
         return qdd.copy() if self._natural_order else qdd[self._idx_v].copy()
 
-    def _dynamics_terms(self, q: FloatArray, qd: FloatArray, qdd: FloatArray | None,
-                        tau: FloatArray | None) -> FloatArray:
-        """RNEA (``tau`` None) or ABA (``qdd`` None) of checked arrays: a simulator's hot path."""
-        pin, model, data = self._pin, self._model, self._data
+    def _rnea(self, q: FloatArray, qd: FloatArray, qdd: FloatArray) -> FloatArray:
+        """:meth:`inverse_dynamics` of checked arrays, without copies: a simulator's hot path."""
         if self._natural_order:
-            if tau is None:
-                return np.asarray(pin.rnea(model, data, q, qd, qdd))
-            return np.asarray(pin.aba(model, data, q, qd, tau))
-        q_pin, v = self._pin_q(q), self._pin_v(qd)
-        if tau is None:
-            return np.asarray(pin.rnea(model, data, q_pin, v, self._pin_v(qdd)))[self._idx_v]
-        return np.asarray(pin.aba(model, data, q_pin, v, self._pin_v(tau)))[self._idx_v]
+            return np.asarray(self._pin.rnea(self._model, self._data, q, qd, qdd))
+        torques = self._pin.rnea(self._model, self._data, self._pin_q(q), self._pin_v(qd),
+                                 self._pin_v(qdd))
+        return np.asarray(torques)[self._idx_v]
+
+    def _aba(self, q: FloatArray, qd: FloatArray, tau: FloatArray) -> FloatArray:
+        """:meth:`forward_dynamics` of checked arrays, without copies: a simulator's hot path."""
+        if self._natural_order:
+            return np.asarray(self._pin.aba(self._model, self._data, q, qd, tau))
+        accelerations = self._pin.aba(self._model, self._data, self._pin_q(q),
+                                      self._pin_v(qd), self._pin_v(tau))
+        return np.asarray(accelerations)[self._idx_v]
 
     # -- inverse kinematics ----------------------------------------------------------------
     def inverse(self, position: ArrayLike, q_seed: ArrayLike, tolerance_m: float = 1e-6,

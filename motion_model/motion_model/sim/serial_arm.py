@@ -22,7 +22,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 import math
-from typing import Callable, Sequence
+from typing import Callable
 
 from motion_model.robot import (Kinematics, Orientation, Redundancy, RobotError,
                                 to_joint_trajectory)
@@ -35,7 +35,7 @@ __all__ = ['SerialArmParams', 'SerialArm']
 FloatArray = NDArray[np.float64]
 #: A joint reference: time [s] after the step's start -> positions [rad], velocities [rad/s],
 #: accelerations [rad/s^2].
-JointReference = Callable[[float], tuple[Sequence[float], Sequence[float], Sequence[float]]]
+JointReference = Callable[[float], tuple[ArrayLike, ArrayLike, ArrayLike]]
 
 
 @dataclass(frozen=True)
@@ -258,7 +258,7 @@ class SerialArm:
         clamped = False
         q_d = self._q_ref
         lower, upper, vmax = self._lower, self._upper, self._vmax
-        dynamics = self.kinematics._dynamics_terms
+        rnea = self.kinematics._rnea
         # np.minimum/np.maximum: np.clip costs three times as much on these short vectors, and
         # this runs a thousand times per simulated second.
         for k in range(1, steps + 1):
@@ -267,7 +267,7 @@ class SerialArm:
             qd_d = np.minimum(np.maximum(rate, -vmax), vmax)
             if not clamped:
                 clamped = not (np.array_equal(q_d, wanted) and np.array_equal(qd_d, rate))
-            self._substep(h, q_d, qd_d, dynamics(q_d, qd_d, curve, None))
+            self._substep(h, q_d, qd_d, rnea(q_d, qd_d, curve))
             self._q_ref, self._qd_ref = q_d, qd_d
         self._setpoint = self.kinematics.forward_pose(q_d)[0]
         self._clamped = clamped
@@ -338,14 +338,14 @@ class SerialArm:
         if feedforward is not None:
             command = command + feedforward
         elif p.gravity_compensation:
-            command = command + kin._dynamics_terms(self._q, self._zero, self._zero, None)
+            command = command + kin._rnea(self._q, self._zero, self._zero)
         command = np.minimum(np.maximum(command, -self._tmax), self._tmax)
         if p.actuator_time_constant_s > 0.0:
             share = 1.0 - math.exp(-h / p.actuator_time_constant_s)
             self._tau = self._tau + share * (command - self._tau)
         else:
             self._tau = command
-        qdd = kin._dynamics_terms(self._q, self._qd, None, self._tau - self._friction * self._qd)
+        qdd = kin._aba(self._q, self._qd, self._tau - self._friction * self._qd)
         qd = np.minimum(np.maximum(self._qd + h * qdd, -self._vmax), self._vmax)
         q = self._q + h * qd
         stopped = (q < self._lower) | (q > self._upper)      # hard stops: the joint halts

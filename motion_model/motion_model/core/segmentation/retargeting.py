@@ -25,9 +25,9 @@ __all__ = ['retargeted', 'compose']
 
 def compose(first: Retarget, then: Retarget) -> Retarget:
     """Return the retargeting that applies ``first``, then ``then``."""
-    origin_after = then.positions(first.to)
+    x, y, z = (float(v) for v in then.positions(first.to))
     return Retarget(first.scale * then.scale, first.time_scale * then.time_scale, first.origin,
-                    tuple(float(v) for v in origin_after))
+                    (x, y, z))
 
 
 def _scaled_numbers(data: Dict[str, Any], keys: Sequence[Key], retarget: Retarget,
