@@ -35,6 +35,10 @@ class Calibration(NamedTuple):
         1 unless fitted.
     residuals : ndarray, shape (k,)
         Distance of each mapped tracker point from its robot point [m].
+    left_out : ndarray, shape (k,)
+        The same distance with the transform fitted to the other points [m] (NaN where the
+        others cannot fix one): least squares spreads one bad point's error over all the
+        residuals, this shows it where it is.
 
     """
 
@@ -42,6 +46,7 @@ class Calibration(NamedTuple):
     translation: FloatArray
     scale: float
     residuals: FloatArray
+    left_out: FloatArray
 
     @property
     def rms(self) -> float:
@@ -75,7 +80,8 @@ class Calibration(NamedTuple):
                  f'{np.round(self.translation, 5).tolist()} m, scale {self.scale:.6g}',
                  f'residual rms {1e3 * self.rms:.3f} mm, worst {1e3 * self.residuals.max():.3f} '
                  f'mm (point {int(np.argmax(self.residuals))})']
-        lines += [f'  point {i}: {1e3 * r:.3f} mm' for i, r in enumerate(self.residuals)]
+        lines += [f'  point {i}: {1e3 * r:.3f} mm, {1e3 * o:.3f} mm fitted without it'
+                  for i, (r, o) in enumerate(zip(self.residuals, self.left_out))]
         return lines
 
 
@@ -105,6 +111,24 @@ def calibrate(tracker_points: ArrayLike, robot_points: ArrayLike, with_scale: bo
         Shapes that differ or are not (k, 3), values not finite, fewer than three points,
         points (nearly) on one line, or coincident.
     """
+    rotation, translation, scale = _fit(tracker_points, robot_points, with_scale, min_spread_m)
+    a = np.asarray(tracker_points, dtype=float)
+    b = np.asarray(robot_points, dtype=float)
+    residuals = np.linalg.norm(scale * a @ rotation.T + translation - b, axis=1)
+    left_out = np.full(a.shape[0], math.nan)
+    for i in range(a.shape[0]):
+        others = np.arange(a.shape[0]) != i
+        try:
+            r, t, c = _fit(a[others], b[others], with_scale, min_spread_m)
+        except ParameterError:
+            continue
+        left_out[i] = float(np.linalg.norm(c * r @ a[i] + t - b[i]))
+    return Calibration(rotation, translation, scale, residuals, left_out)
+
+
+def _fit(tracker_points: ArrayLike, robot_points: ArrayLike, with_scale: bool,
+         min_spread_m: float) -> tuple[FloatArray, FloatArray, float]:
+    """Return the least-squares rotation, translation and scale (see :func:`calibrate`)."""
     a = np.asarray(tracker_points, dtype=float)
     b = np.asarray(robot_points, dtype=float)
     if a.ndim != 2 or a.shape[1:] != (3,) or b.shape != a.shape:
@@ -134,6 +158,4 @@ def calibrate(tracker_points: ArrayLike, robot_points: ArrayLike, with_scale: bo
     rotation = u @ sign @ vt
     scale = float(np.trace(np.diag(sigma) @ sign) / np.mean(np.sum(a0 ** 2, axis=1))) \
         if with_scale else 1.0
-    translation = b_mean - scale * rotation @ a_mean
-    residuals = np.linalg.norm(scale * a @ rotation.T + translation - b, axis=1)
-    return Calibration(rotation, translation, scale, residuals)
+    return rotation, b_mean - scale * rotation @ a_mean, scale

@@ -52,9 +52,12 @@ def test_a_knocked_point_stands_out_and_a_scale_is_found(pairs):
     knocked = tracker.copy()
     knocked[5] += [0.0, 0.02, 0.0]
     fit = calibrate(knocked, robot)
-    # Least squares spreads the 2 cm over the others, but it stays the worst point.
+    # Least squares spreads the 2 cm over the others (residuals of 1 to 5 mm); fitted without
+    # it, the knocked point is 2 cm off, and every other within the noise.
     assert int(np.argmax(fit.residuals)) == 5
-    assert fit.residuals[5] > 0.005 and fit.residuals[5] > 1.8 * np.median(fit.residuals)
+    assert fit.left_out[5] > 0.015
+    assert np.all(np.delete(fit.left_out, 5) < 0.012)
+    assert np.all(calibrate(tracker, robot).left_out < 3e-3)
     scaled = calibrate(tracker * 1.25, robot, with_scale=True)
     assert scaled.scale == pytest.approx(0.8, rel=2e-3)
 
