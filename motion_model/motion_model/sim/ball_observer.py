@@ -38,18 +38,24 @@ class BallObserver:
         Observations needed before there is a prediction (>= 2: position and velocity).
     seed : int
         Seed of the noise.
+    gravity : float
+        The ball's acceleration along -z [m/s^2], known to the fit.
 
     """
 
-    def __init__(self, noise_m: float, min_observations: int = 3, seed: int = 0) -> None:
+    def __init__(self, noise_m: float, min_observations: int = 3, seed: int = 0,
+                 gravity: float = GRAVITY) -> None:
         if not (math.isfinite(noise_m) and noise_m >= 0.0):
             raise ParameterError(f'noise_m: expected a standard deviation >= 0 [m], got '
                                  f'{noise_m}')
         if min_observations < 2:
             raise ParameterError(f'min_observations: expected >= 2 (position and velocity), '
                                  f'got {min_observations}')
+        if not (math.isfinite(gravity) and gravity > 0.0):
+            raise ParameterError(f'gravity: expected > 0 [m/s^2], got {gravity}')
         self.noise_m = float(noise_m)
         self.min_observations = int(min_observations)
+        self.gravity = float(gravity)
         self._rng = np.random.default_rng(seed)
         self._times: List[float] = []
         self._points: List[FloatArray] = []
@@ -119,7 +125,7 @@ class BallObserver:
         t = np.asarray(self._times) - self._times[-1]
         points = np.array(self._points)
         # p(t) = p + v t - g t^2 / 2: take the known gravity term off, fit a line per axis.
-        points[:, 1] += 0.5 * GRAVITY * t * t
+        points[:, 1] += 0.5 * self.gravity * t * t
         design = np.column_stack([np.ones_like(t), t])
         solution, *_ = np.linalg.lstsq(design, points, rcond=None)
         self._fit = (self._times[-1], solution[0], solution[1])
@@ -140,9 +146,9 @@ class BallObserver:
         if fitted is None:
             return None
         t, position, velocity = fitted
-        delay = time_to_height(position, velocity, height)
+        delay = time_to_height(position, velocity, height, self.gravity)
         if delay is None:
             return None
-        point, _ = ball_state(position, velocity, delay)
+        point, _ = ball_state(position, velocity, delay, self.gravity)
         point[1] = height
         return CatchTarget(point=point, time=t + delay)

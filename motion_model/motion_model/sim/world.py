@@ -8,11 +8,13 @@ velocities are arrays of shape (2,) holding ``[x, z]``.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 import enum
 import math
-from typing import List, NamedTuple, Optional, Tuple, Union
+from typing import Any, ClassVar, Dict, List, NamedTuple, Optional, Tuple, Union
 
+from motion_model.core.retarget import Retarget
 from motion_model.sim.errors import ParameterError, StateError
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -37,8 +39,8 @@ def _plane_vector(value: ArrayLike, name: str) -> FloatArray:
     return array
 
 
-def ball_state(p0: ArrayLike, v0: ArrayLike,
-               t: Union[float, ArrayLike]) -> Tuple[FloatArray, FloatArray]:
+def ball_state(p0: ArrayLike, v0: ArrayLike, t: Union[float, ArrayLike],
+               gravity: float = GRAVITY) -> Tuple[FloatArray, FloatArray]:
     """
     Position and velocity of a ball in free flight (gravity only, no drag).
 
@@ -50,6 +52,8 @@ def ball_state(p0: ArrayLike, v0: ArrayLike,
         Velocity ``[vx, vz]`` at t = 0 [m/s].
     t : float or array_like, shape (k,)
         Time since t = 0 [s]; negative times extrapolate backwards.
+    gravity : float
+        Its acceleration along -z [m/s^2] (a retargeted world's is scaled).
 
     Returns
     -------
@@ -64,14 +68,15 @@ def ball_state(p0: ArrayLike, v0: ArrayLike,
     times = np.asarray(t, dtype=float)
     if times.ndim > 1:
         raise ParameterError(f't: expected a scalar or a 1-D array, got shape {times.shape}')
-    gravity = np.array([0.0, -GRAVITY])
+    down = np.array([0.0, -gravity])
     tt = times[..., np.newaxis]
-    position = p0 + v0 * tt + 0.5 * gravity * tt * tt
-    velocity = v0 + gravity * tt
+    position = p0 + v0 * tt + 0.5 * down * tt * tt
+    velocity = v0 + down * tt
     return position, velocity
 
 
-def time_to_height(p0: ArrayLike, v0: ArrayLike, z: float) -> Optional[float]:
+def time_to_height(p0: ArrayLike, v0: ArrayLike, z: float,
+                   gravity: float = GRAVITY) -> Optional[float]:
     """
     Time at which a ball in free flight crosses height ``z`` while descending.
 
@@ -83,6 +88,8 @@ def time_to_height(p0: ArrayLike, v0: ArrayLike, z: float) -> Optional[float]:
         Velocity ``[vx, vz]`` at t = 0 [m/s].
     z : float
         Height to cross [m].
+    gravity : float
+        The ball's acceleration along -z [m/s^2].
 
     Returns
     -------
@@ -98,10 +105,10 @@ def time_to_height(p0: ArrayLike, v0: ArrayLike, z: float) -> Optional[float]:
     if not math.isfinite(z):
         raise ParameterError(f'z: expected a finite height [m], got {z}')
     vz = float(v0[1])
-    discriminant = vz * vz + 2.0 * GRAVITY * (float(p0[1]) - z)
+    discriminant = vz * vz + 2.0 * gravity * (float(p0[1]) - z)
     if discriminant < 0.0:
         return None
-    t = (vz + math.sqrt(discriminant)) / GRAVITY
+    t = (vz + math.sqrt(discriminant)) / gravity
     if t < 0.0:
         return None
     return t
@@ -206,6 +213,9 @@ class WorldParams:
         Cut-off [Hz] of the causal first-order low-pass used when the hand's velocity or
         acceleration is not given to :meth:`JugglingWorld.step` and is estimated from
         differences.
+    gravity : float
+        The ball's acceleration along -z [m/s^2]: Earth's, or a retargeted task's (see
+        :meth:`retargeted`).
 
     """
 
@@ -218,10 +228,36 @@ class WorldParams:
     min_release_velocity_z: float = 0.3
     reset_delay_s: float = 1.0
     filter_cutoff_hz: float = 25.0
+    gravity: float = GRAVITY
+
+    #: The unit of each field, for :meth:`retargeted`.
+    UNITS: ClassVar[Dict[str, str]] = {
+        'catch_radius': 'm', 'catch_height': 'm', 'floor_z': 'm',
+        'toss_acceleration_threshold': 'm/s^2', 'min_toss_duration_s': 's',
+        'toss_start_velocity': 'm/s', 'min_release_velocity_z': 'm/s', 'reset_delay_s': 's',
+        'filter_cutoff_hz': 'Hz', 'gravity': 'm/s^2'}
+
+    def retargeted(self, retarget: Retarget) -> WorldParams:
+        """Return the world of a retargeted task: every quantity scaled by its unit.
+
+        Heights move with the retargeting's points (``catch_height`` and ``floor_z`` are z
+        coordinates); gravity scales with the accelerations, so the ball flies as the person's
+        did, in the robot's scale (see :mod:`motion_model.core.retarget`).
+        """
+        values: Dict[str, Any] = {}
+        for name, unit in self.UNITS.items():
+            value = getattr(self, name)
+            if value is None:
+                values[name] = None
+            elif name in ('catch_height', 'floor_z'):
+                values[name] = retarget.component(value, 2)
+            else:
+                values[name] = retarget.quantity(value, unit)
+        return dataclasses.replace(self, **values)
 
     def __post_init__(self) -> None:
         """Check the ranges; raise :class:`ParameterError` naming the parameter."""
-        for name in ('catch_radius', 'filter_cutoff_hz'):
+        for name in ('catch_radius', 'filter_cutoff_hz', 'gravity'):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0.0):
                 raise ParameterError(f'WorldParams.{name}: expected > 0, got {value}')
@@ -456,10 +492,11 @@ class JugglingWorld:
             return None
         if height is None:
             height = self.catch_height
-        delay = time_to_height(self._ball_position, self._ball_velocity, height)
+        delay = time_to_height(self._ball_position, self._ball_velocity, height,
+                               self.params.gravity)
         if delay is None:
             return None
-        point, _ = ball_state(self._ball_position, self._ball_velocity, delay)
+        point, _ = ball_state(self._ball_position, self._ball_velocity, delay, self.params.gravity)
         point[1] = height  # exact, instead of the polynomial's last-bit rounding
         return CatchTarget(point=point, time=self._time + delay)
 
@@ -487,7 +524,8 @@ class JugglingWorld:
         event = WorldEvent(self._time, 'toss', self._ball_position.copy(),
                            self._ball_velocity.copy())
         self._release = event
-        fall = time_to_height(event.position, event.velocity, self.params.floor_z)
+        fall = time_to_height(event.position, event.velocity, self.params.floor_z,
+                              self.params.gravity)
         # A release below the floor (only a misplaced hand does that) drops at once.
         self._floor_time = self._time + (fall if fall is not None else 0.0)
         return event
@@ -511,25 +549,25 @@ class JugglingWorld:
         release = self._release
         if release is None:
             raise StateError('flying ball without a release')
-        p, v = release.position, release.velocity
-        ball1, _ = ball_state(p, v, t1 - release.time)
-        ball0, _ = ball_state(p, v, t0 - release.time)
+        p, v, g = release.position, release.velocity, self.params.gravity
+        ball1, _ = ball_state(p, v, t1 - release.time, g)
+        ball0, _ = ball_state(p, v, t0 - release.time, g)
         motion = float(np.linalg.norm(ball1 - ball0) + np.linalg.norm(hand1 - hand0))
         n = int(min(10000, max(1, math.ceil(4.0 * motion / self.params.catch_radius))))
         for k in range(1, n + 1):
             tk = t0 + (t1 - t0) * k / n
             if tk >= self._floor_time:
-                position, velocity = ball_state(p, v, self._floor_time - release.time)
+                position, velocity = ball_state(p, v, self._floor_time - release.time, g)
                 position[1] = self.params.floor_z
                 self._state = BallState.DROPPED
                 self._drop_time = self._floor_time
                 self._ball_position = position.copy()
                 self._ball_velocity = np.zeros(2)
                 return WorldEvent(self._floor_time, 'drop', position, velocity)
-            position, velocity = ball_state(p, v, tk - release.time)
+            position, velocity = ball_state(p, v, tk - release.time, g)
             hand = hand0 + (hand1 - hand0) * k / n
             if velocity[1] < 0.0 and np.linalg.norm(position - hand) <= self.params.catch_radius:
                 self._put_in_hand(BallState.CAUGHT)
                 return WorldEvent(tk, 'catch', position, velocity)
-        self._ball_position, self._ball_velocity = ball_state(p, v, t1 - release.time)
+        self._ball_position, self._ball_velocity = ball_state(p, v, t1 - release.time, g)
         return None

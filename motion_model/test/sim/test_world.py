@@ -340,3 +340,20 @@ def test_replaced_params_apply_from_the_next_step():
             world.params = WorldParams(toss_acceleration_threshold=-20.0)
     world.params = WorldParams()
     assert world.step(20 / 240.0, [0.4, 0.0], [0.0, 2.0], [0.0, -15.0])[0].name == 'toss'
+
+
+def test_a_retargeted_world_flies_the_ball_as_the_person_did_in_the_robots_scale():
+    from motion_model.core.retarget import Retarget
+    from motion_model.sim.world import time_to_height
+    retarget = Retarget.similar(0.28, 0.25, origin=(0.45, 0.0, 0.0), to=(0.5, 0.0, 0.35))
+    params = WorldParams().retargeted(retarget)
+    assert params.gravity == pytest.approx(9.81 * 0.25)
+    assert params.catch_radius == pytest.approx(0.05 * retarget.scale)
+    assert params.floor_z == pytest.approx(0.35 + retarget.scale * (-0.5))
+    assert params.toss_acceleration_threshold == pytest.approx(-12.0 * 0.25)
+    # A release scaled by the velocity scale lands after the duration scaled by time_scale.
+    person = time_to_height([0.45, 0.0], [0.3, 3.0], 0.0)
+    robot = time_to_height([0.5, 0.35], [0.3 * 0.28, 3.0 * 0.28], 0.35, params.gravity)
+    assert robot == pytest.approx(person * retarget.time_scale)
+    with pytest.raises(ParameterError, match='gravity: expected > 0'):
+        WorldParams(gravity=0.0)
