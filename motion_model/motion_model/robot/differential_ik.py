@@ -156,8 +156,7 @@ class _Task:
         if self.orientation is None:
             return error, jacobian[:3], distance, 0.0
         turn = np.asarray(self.kinematics._pin.log3(self.orientation.rotations[i] @ axes.T))
-        jacobian = jacobian.copy()
-        jacobian[3:] *= self.length
+        jacobian[3:] *= self.length         # a fresh array of pinocchio's: scaled in place
         return (np.concatenate((error, self.length * turn)), jacobian, distance,
                 math.sqrt(float(turn @ turn)))
 
@@ -194,16 +193,25 @@ def _orientation(orientation: Orientation | None, k: int) -> Orientation | None:
                                     'orientation.angular_accelerations'))
 
 
-def _null_pull(q: FloatArray, rest: FloatArray, redundancy: Redundancy, lower: FloatArray,
-               upper: FloatArray, bounded: NDArray[np.bool_]) -> FloatArray:
-    """Return the joint velocity the posture and the limits ask for [rad/s], shape (n,)."""
-    wanted = -redundancy.posture_gain * (q - rest)
-    if redundancy.limit_margin > 0.0 and np.any(bounded):
-        span = np.where(bounded, upper - lower, 0.0)
-        low = np.where(bounded, lower + redundancy.limit_margin * span, -np.inf)
-        high = np.where(bounded, upper - redundancy.limit_margin * span, np.inf)
-        wanted += redundancy.limit_gain * (np.maximum(low - q, 0.0) - np.maximum(q - high, 0.0))
-    return wanted
+class _NullPull:
+    """The joint velocity the posture and the limits ask of the null space [rad/s]."""
+
+    def __init__(self, rest: FloatArray, redundancy: Redundancy, lower: FloatArray,
+                 upper: FloatArray, bounded: NDArray[np.bool_]) -> None:
+        self._rest = rest
+        self._posture = redundancy.posture_gain
+        self._limit = redundancy.limit_gain if redundancy.limit_margin > 0.0 else 0.0
+        margin = redundancy.limit_margin * np.where(bounded, upper - lower, 0.0)
+        # Continuous joints have no margin to stay out of.
+        self._low = np.where(bounded, lower + margin, -np.inf)
+        self._high = np.where(bounded, upper - margin, np.inf)
+
+    def __call__(self, q: FloatArray) -> FloatArray:
+        wanted = self._posture * (self._rest - q)
+        if self._limit:
+            wanted += self._limit * (np.maximum(self._low - q, 0.0)
+                                     - np.maximum(q - self._high, 0.0))
+        return wanted
 
 
 def to_joint_trajectory(kinematics: Kinematics, times: ArrayLike, positions: ArrayLike,
@@ -301,6 +309,7 @@ def to_joint_trajectory(kinematics: Kinematics, times: ArrayLike, positions: Arr
         raise ParameterError(f'qd_seed: expected {n} finite joint velocities, got '
                              f'{qd.tolist()}')
     wide = rows > n                 # fewer joints than task rows: least squares, no null space
+    null_pull = _NullPull(rest, settings, lower, upper, bounded)
     probe = np.ones(n if wide else rows)
     for i in range(k):
         error, jacobian, distance, angle = task.residual(q, x[i], i)
@@ -352,8 +361,7 @@ def to_joint_trajectory(kinematics: Kinematics, times: ArrayLike, positions: Arr
             _check_in_range(pinv.matrix @ udd - wanted_a, wanted_a, t[i], 'acceleration', rows)
         else:
             # The null-space share of the pulls: w - J_s^+ J_s w.
-            pull = settings.null_damping * (
-                _null_pull(q, rest, settings, lower, upper, bounded) / scale - u)
+            pull = settings.null_damping * (null_pull(q) / scale - u)
             udd = udd + pull - pinv.solve(pinv.matrix @ pull)
         qdd = scale * udd
         if i > 0:

@@ -180,14 +180,21 @@ def joint_torques(kinematics: Kinematics, plan: JointPlan) -> Tuple[FloatArray, 
     if tuple(plan.joint_names) != kinematics.joint_names:
         raise ParameterError(f'plan joints {list(plan.joint_names)} differ from the chain '
                              f'joints {list(kinematics.joint_names)}')
-    k, n = np.shape(plan.positions)
+    positions, velocities, accelerations = (
+        np.ascontiguousarray(getattr(plan, name), dtype=float)
+        for name in ('positions', 'velocities', 'accelerations'))
+    k, n = positions.shape
+    for name, values in (('positions', positions), ('velocities', velocities),
+                         ('accelerations', accelerations)):
+        if values.shape != (k, n) or not np.all(np.isfinite(values)):
+            raise ParameterError(f'plan.{name}: expected finite values of shape ({k}, {n})')
     gravity = np.empty((k, n))
     total = np.empty((k, n))
     zero = np.zeros(n)
+    rnea = kinematics._rnea          # checked above: the unchecked call, once per sample
     for i in range(k):
-        gravity[i] = kinematics.inverse_dynamics(plan.positions[i], zero, zero)
-        total[i] = kinematics.inverse_dynamics(plan.positions[i], plan.velocities[i],
-                                               plan.accelerations[i])
+        gravity[i] = rnea(positions[i], zero, zero)
+        total[i] = rnea(positions[i], velocities[i], accelerations[i])
     return gravity, total - gravity
 
 

@@ -324,7 +324,9 @@ class JointSpace:
             except LimitError as cannot:
                 return PlanVerdict(False, 1.0, f'{message}; not re-timed: {cannot}')
             return PlanVerdict(False, float(scale) * RETIME_MARGIN, message)
-        rotations = np.array([self.kinematics.forward_pose(q)[1] for q in rows.positions])
+        # Held or fixed, the joints meet the orientation to 1e-6 rad; free, it is theirs.
+        rotations = (np.asarray(orientation.rotations) if orientation is not None else
+                     np.array([self.kinematics.forward_pose(q)[1] for q in rows.positions]))
         self._checked = CheckedPlan(points, rows, self.rotations_in_task(rotations))
         if new_run:
             # The run's first plan went through: later ones carry on from what is sent.
