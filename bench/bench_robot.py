@@ -1,5 +1,14 @@
 """The robot side: a phase's joint plan from its Cartesian plan, and the follower's sampling.
 
+Real arms: the trajectory server's whole check of a 0.5 s phase at 200 Hz (101 rows) on the
+Franka Panda and the UR5 from their URDFs, the hand's orientation held: the second-order
+differential inverse kinematics of every row, the joint limits (position, velocity, effort),
+the controller's spline between the 50 Hz points at 1 kHz, and the re-timing's verdict
+(``JointSpace.check``). Beside it, call for call, pink's differential IK (a QP per sample with
+the daqp solver, the same frame and posture tasks; velocity-level only: no accelerations for
+the controller's quintics, and its frame task tracks with a gain instead of exactly), when
+pin-pink is installed (``make bench`` installs it).
+
 Joint plan: a minimum-jerk line of the hand over 0.4 s at 200 Hz (81 samples, the trajectory
 server's grid) through the planar arm's URDF: inverse kinematics warm-started sample by sample,
 ``J^+ v`` and ``J^+ (a - Jdot qd)``, then the limit check. Follower: ``set_trajectory`` of the
@@ -13,10 +22,22 @@ wall times would grow with the load.
 """
 
 from benchlib import paired, Row
+from motion_model.core.execution_types import PlanView
 from motion_model.robot import (check_limits, JointTrajectoryFollower, Kinematics,
                                 planar_arm_urdf, to_joint_trajectory)
+from motion_model.robot.descriptions import example_robot_data
+from motion_model.robot.joint_space import JointSpace
 from motion_model.sim.arm import forward_kinematics, inverse_kinematics
 import numpy as np
+
+#: name: (URDF under example-robot-data, base link, tip link, start posture [rad])
+REAL_ARMS = {
+    'Panda': ('panda_description/urdf/panda.urdf', 'panda_link0', 'panda_hand_tcp',
+              [0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785]),
+    'UR5': ('ur_description/urdf/ur5_robot.urdf', 'base_link', 'tool0',
+            [0.0, -1.57, 1.57, -1.57, -1.57, 0.0]),
+}
+PHASE_S = 0.5
 
 DURATION_S = 0.4
 RATE_HZ = 200.0
@@ -33,6 +54,68 @@ def line(duration: float, rate_hz: float) -> tuple[np.ndarray, ...]:
     rate = (30 * s ** 2 - 60 * s ** 3 + 30 * s ** 4) / duration
     curve = (60 * s - 180 * s ** 2 + 120 * s ** 3) / duration ** 2
     return t, p0 + np.outer(shape, d), np.outer(rate, d), np.outer(curve, d)
+
+
+def real_arm_rows() -> list[Row]:
+    """Return the rows of the server's check of a phase on the Panda and the UR5."""
+    rows = []
+    for name, (path, base, tip, posture) in REAL_ARMS.items():
+        kinematics = Kinematics.from_urdf(example_robot_data(path), base, tip)
+        start = np.array(posture)
+        p0 = kinematics.forward(start)
+        t, x, v, a = line(PHASE_S, RATE_HZ)
+        x = p0 + (x - x[0]) * 0.25      # 14 cm: within both arms' limits, orientation held
+        v, a = 0.25 * v, 0.25 * a
+        plan = PlanView('reach', t, x, v, t / PHASE_S, 0, PHASE_S, np.zeros((8, 3)),
+                        np.zeros(4), a, 0, False)
+        joints = JointSpace(kinematics)
+        joints.set_seed(list(joints.joint_names), start)
+
+        def check() -> None:
+            joints.start_run()
+            verdict = joints.check(plan)
+            if not verdict.ok:
+                raise RuntimeError(f'{name}: the benchmark plan was refused: {verdict.reason}')
+
+        reference = _pink_reference(path, base, tip, start, x)
+        timing = paired(check, reference or (lambda: None), repeat=21, warmup=2)
+        note = (timing.cpu_note('pink, a QP per sample') if reference is not None
+                else f'CPU time {timing.cpu * 1e-6:.3g} ms (pink not installed)')
+        rows.append(Row('robot', f'{name}: the server\'s check of a {PHASE_S:g} s phase at '
+                        f'{RATE_HZ:g} Hz, orientation held (IK, limits, spline, re-timing)',
+                        timing.wall * 1e-6, 'ms', '<= 20', note))
+    return rows
+
+
+def _pink_reference(path: str, base: str, tip: str, start: np.ndarray, x: np.ndarray):
+    """Return pink's differential IK along the same points, or None without pin-pink."""
+    try:
+        import pink
+        import pinocchio
+    except ImportError:
+        return None
+    full = pinocchio.buildModelFromUrdf(str(example_robot_data(path)))
+    chain = Kinematics.from_urdf(example_robot_data(path), base, tip).joint_names
+    locked = [full.getJointId(n) for n in list(full.names)[1:] if n not in chain]
+    model = pinocchio.buildReducedModel(full, locked, pinocchio.neutral(full))
+    data = model.createData()
+    dt = 1.0 / RATE_HZ
+    frame = pink.tasks.FrameTask(tip, position_cost=1.0, orientation_cost=1.0)
+    posture = pink.tasks.PostureTask(cost=1e-3)
+    posture.set_target(start)
+
+    def run_pink() -> None:
+        configuration = pink.Configuration(model, data, start)
+        frame.set_target_from_configuration(configuration)
+        first = configuration.get_transform_frame_to_world(tip)
+        for point in x:
+            target = first.copy()
+            target.translation = point
+            frame.set_target(target)
+            velocity = pink.solve_ik(configuration, [frame, posture], dt, solver='daqp')
+            configuration = pink.Configuration(model, data,
+                                               configuration.integrate(velocity, dt))
+    return run_pink
 
 
 def run() -> list[Row]:
@@ -85,4 +168,4 @@ def run() -> list[Row]:
         Row('robot', 'follower.sample, one call', sample_timing.wall * us, 'us', None,
             sample_timing.cpu_note('PlanarArm forward kinematics') + f'; CPU '
             f'{100.0 * sample_timing.cpu * 1e-9 * 1000.0:.2g} % of a 1 kHz tick'),
-    ]
+    ] + real_arm_rows()
