@@ -81,7 +81,7 @@ def real_arm_rows() -> list[Row]:
         timing = paired(check, reference or (lambda: None), repeat=21, warmup=2)
         note = (timing.cpu_note('pink, a QP per sample') if reference is not None
                 else f'CPU time {timing.cpu * 1e-6:.3g} ms (pink not installed)')
-        rows.append(Row('robot', f'{name}: the server\'s check of a {PHASE_S:g} s phase at '
+        rows.append(Row('robot', f"{name}: the server's check of a {PHASE_S:g} s phase at "
                         f'{RATE_HZ:g} Hz, orientation held (IK, limits, spline, re-timing)',
                         timing.wall * 1e-6, 'ms', '<= 20', note))
     return rows
