@@ -1,24 +1,23 @@
 """The ``motion-model train`` subcommand: bags (or CSV recordings) + task file -> model + report.
 
-``register_cli(subparsers)`` adds it to an :mod:`argparse` command; ``motion-model`` loads it
-from :data:`motion_model.cli.commands.EXTENSION_MODULES`.
+``register_cli(subparsers)`` adds it to an :mod:`argparse` command (``motion-model`` lists it
+in :data:`motion_model.cli.commands.SUBCOMMANDS`); :func:`run` hands the options to
+:func:`motion_model.training.train_task.train_task`, which the demo calls too.
 """
 
 from __future__ import annotations
 
 import argparse
-import os
-import pathlib
 import sys
 from typing import Any, List, Optional, TextIO
 import warnings
 
-from motion_model.cli.commands import ridge_argument
-from motion_model.core import ModelError
-from motion_model.training.bag import BagError, DamagedBagWarning
+from motion_model.cli.arguments import ridge_argument
+from motion_model.training.bag import DamagedBagWarning
 from motion_model.training.screening import DEFAULT_MAX_FRACTION, DEFAULT_THRESHOLD
+from motion_model.training.train_task import train_task, TRAINING_ERRORS
 
-__all__ = ['register_cli', 'run', 'summary_lines']
+__all__ = ['register_cli', 'run']
 
 _PROG = 'motion-model train'
 
@@ -98,22 +97,6 @@ def register_cli(subparsers: Any) -> argparse.ArgumentParser:
     return p
 
 
-def summary_lines(result: Any) -> List[str]:
-    """Per phase: demonstrations, exclusions (where and why), N and final velocities."""
-    lines = []
-    for name, phase in result.phases.items():
-        velocity = ', '.join(f'{v} {phase.final_velocity[v]:+.3f} m/s'
-                             for v in phase.final_velocity)
-        lines.append(f'{name}: {len(phase.demos)} demonstrations, {len(phase.kept)} used, '
-                     f'{len(phase.exclusions)} excluded, N = {phase.model.n_harmonics}, '
-                     f'final velocity {velocity}')
-        for item in phase.exclusions:
-            where = phase.sources[item.index]
-            lines.append(f'  excluded #{item.index} ({where.source} at {where.start_s:.2f} s, '
-                         f'{item.kind}): {item.message}')
-    return lines
-
-
 def run(args: argparse.Namespace, out: Optional[TextIO] = None,
         err: Optional[TextIO] = None) -> int:
     """Run ``train`` with parsed arguments; return the exit status (0 ok, 1 error).
@@ -131,15 +114,14 @@ def run(args: argparse.Namespace, out: Optional[TextIO] = None,
     """
     stdout = sys.stdout if out is None else out
     stderr = sys.stderr if err is None else err
-    # Imported here so that `motion-model --help` does not load matplotlib.
-    from motion_model.training import pipeline as training
     caught: List[warnings.WarningMessage] = []
     try:
         try:
             with warnings.catch_warnings(record=True) as caught:
                 warnings.simplefilter('always', DamagedBagWarning)
-                result = training.train_files(
-                    args.recordings, args.task, pose_topic=args.pose_topic,
+                trained = train_task(
+                    args.recordings, args.task, args.output, report=args.report,
+                    include_training=not args.no_training, pose_topic=args.pose_topic,
                     events_topic=args.events_topic,
                     progress=False if args.no_progress else None, strict=args.strict,
                     robust=not args.no_robust, threshold=args.outlier_threshold,
@@ -152,23 +134,10 @@ def run(args: argparse.Namespace, out: Optional[TextIO] = None,
                 else:
                     warnings.warn_explicit(item.message, item.category, item.filename,
                                            item.lineno)
-        pathlib.Path(args.output).parent.mkdir(parents=True, exist_ok=True)
-        result.task_model.save(args.output, include_training=not args.no_training,
-                               include_uncertainty=args.no_training)
-        report_files = None
-        if args.report:
-            from motion_model.training.report import write_report
-            report_files = write_report(result, args.report)
-    except (BagError, training.TrainingError, ModelError, OSError) as error:
+    except TRAINING_ERRORS as error:
         print(f'{_PROG}: error: {error}', file=stderr)
         return 1
     if not args.quiet:
-        for line in summary_lines(result):
+        for line in trained.summary_lines():
             print(line, file=stdout)
-        print(f'trained on {result.n_samples} samples from {len(result.sources)} recording(s) '
-              f'in {result.timings["total"]:.2f} s -> {os.fspath(args.output)}', file=stdout)
-        if report_files is not None:
-            for line in report_files.summary:
-                print(line, file=stdout)
-            print(f'report -> {report_files.html}', file=stdout)
     return 0
