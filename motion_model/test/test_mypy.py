@@ -1,4 +1,4 @@
-"""mypy over the ROS-free parts: the core, the tracker protocol and the simulators."""
+"""mypy over the ROS-free parts: the core, the tracker protocol, the simulators, run metrics."""
 
 import pathlib
 import subprocess
@@ -8,7 +8,10 @@ PACKAGE = pathlib.Path(__file__).resolve().parents[1] / 'motion_model'
 
 
 def test_mypy_on_ros_free_code():
-    targets = [str(PACKAGE / name) for name in ('core', 'tracker', 'sim')]
+    # The demo's run log and metrics, ROS-free, were checked in sim/ before they moved.
+    targets = [str(PACKAGE / name) for name in (
+        'core', 'tracker', 'sim', 'demo/run_log.py', 'demo/shape.py', 'demo/metrics.py',
+        'demo/report_text.py')]
     result = subprocess.run(
         [sys.executable, '-m', 'mypy', '--ignore-missing-imports', '--no-error-summary',
          *targets],

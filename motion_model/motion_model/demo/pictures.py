@@ -1,21 +1,29 @@
 """The pictures of a juggling run: its paths over the demonstrations (Fig. 3) and a GIF.
 
 :func:`plot_trajectories` draws the robot's trajectories over the demonstrations, like Fig. 3
-of the paper; :func:`animate_run` an animated GIF of the arm juggling. Both read a
-:class:`motion_model.sim.analysis.RunLog`. matplotlib is imported only when a picture is drawn.
+of the paper; :func:`animate_run` an animated GIF of the arm juggling, its joint angles
+computed from the hand's path (:func:`with_joints_from_hand`). Both read a
+:class:`motion_model.demo.run_log.RunLog`. matplotlib is imported only when a picture is drawn:
+importing it takes 0.8 s (on a busy 2-core EPYC, where all of `motion-model --help` takes 3 s),
+which `motion-model --help` (it imports the demo) and a `--no-pictures` run would pay for
+nothing.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import pathlib
 from typing import Dict, List, Mapping, Optional, Sequence, Tuple, Union
 
-from motion_model.sim.analysis import AnalysisError, Demonstration, phase_intervals, RunLog
+from motion_model.demo.metrics import phase_intervals
+from motion_model.demo.run_log import AnalysisError, RunLog, series
+from motion_model.demo.shape import Demonstration
+from motion_model.sim.arm import inverse_kinematics
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-__all__ = ['plot_trajectories', 'animate_run', 'arm_points']
+__all__ = ['plot_trajectories', 'animate_run', 'arm_points', 'with_joints_from_hand']
 
 FloatArray = NDArray[np.float64]
 PathLike = Union[str, pathlib.Path]
@@ -52,6 +60,7 @@ def plot_trajectories(path: PathLike, demonstrations: Mapping[str, Sequence[Demo
         Figure title.
 
     """
+    # Imported here: see the module docstring.
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
     from matplotlib.lines import Line2D
@@ -182,6 +191,7 @@ def animate_run(path: PathLike, log: RunLog, link_lengths: Tuple[float, float],
         Number of frames written.
 
     """
+    # Imported here: see the module docstring.
     from matplotlib.animation import PillowWriter
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
@@ -246,3 +256,30 @@ def animate_run(path: PathLike, log: RunLog, link_lengths: Tuple[float, float],
             label.set_text(f't = {t - start:4.1f} s  {_phase_at(log, t)}')
             writer.grab_frame()
     return int(frames.size)
+
+
+def with_joints_from_hand(log: RunLog, link_lengths: Tuple[float, float],
+                          elbow: str = 'up') -> RunLog:
+    """Return `log` with its joint angles computed from the hand path by inverse kinematics.
+
+    Parameters
+    ----------
+    log : RunLog
+        A run without joint states; its hand path ``log.ee`` ([x, z] [m]) is within reach.
+    link_lengths : tuple of float
+        The arm's two link lengths [m].
+    elbow : {'up', 'down'}
+        The arm's elbow configuration (arm_sim's ``elbow`` parameter).
+
+    Returns
+    -------
+    RunLog
+        The same run, ``joints`` (k, 2) [rad] at the hand's sample times.
+    """
+    points = np.asarray(log.ee.values, dtype=float).reshape(-1, 2)
+    # The hand came from the arm's forward kinematics: within reach but for rounding.
+    radius = np.linalg.norm(points, axis=1, keepdims=True)
+    reach = (abs(link_lengths[0] - link_lengths[1]) + 1e-9, sum(link_lengths) - 1e-9)
+    points = points * (np.clip(radius, *reach) / np.maximum(radius, 1e-12))
+    q = np.array([inverse_kinematics(p, link_lengths, elbow) for p in points]).reshape(-1, 2)
+    return dataclasses.replace(log, joints=series(log.ee.times, q, 'joints'))

@@ -1,13 +1,15 @@
-"""Tests of the run analysis: shape distance, cycle metrics, summary line, pictures."""
+"""Tests of what a run did: its log, the shape distance, the metrics, their lines, pictures."""
 
 import math
 import re
 
+from motion_model.demo.metrics import (cycle_metrics, CycleMetrics, demonstrated_catch_range,
+                                       quality_targets, summarize)
 from motion_model.demo.pictures import animate_run, arm_points, plot_trajectories
-from motion_model.sim.analysis import (AnalysisError, cut_at_end, cycle_line, cycle_metrics,
-                                       CycleMetrics, demonstrated_catch_range, EventMark,
-                                       longest_gaps, PhaseMark, quality_targets, RunLog, series,
-                                       ShapeTemplate, summarize, summary_line)
+from motion_model.demo.report_text import cycle_line, summary_line, target_lines
+from motion_model.demo.run_log import (AnalysisError, EventMark, load_log, longest_gaps,
+                                       PhaseMark, RunLog, save_log, series)
+from motion_model.demo.shape import cut_at_end, ShapeTemplate
 from motion_model.sim.arm import forward_kinematics
 import numpy as np
 import pytest
@@ -183,8 +185,6 @@ def test_pictures_are_written(tmp_path):
 
 
 def test_log_round_trip(tmp_path):
-    from motion_model.sim.analysis import load_log, save_log
-
     log = _synthetic_run()
     save_log(tmp_path / 'log.json', log)
     back = load_log(tmp_path / 'log.json')
@@ -270,32 +270,48 @@ def test_quality_targets_from_a_known_run():
     xs[5] = 0.60
     metrics = [_cycle(k + 1, -0.2, vz[k], xs[k]) for k in range(20)]
     planned = {'x': -0.2, 'z': math.sqrt(2.95 ** 2 - 0.04)}     # |v| = 2.95 m/s
-    release, catch, shape = quality_targets(metrics, 20, planned, (0.30, 0.55), 0.0096, 0.0066)
+    targets = quality_targets(metrics, 20, planned, (0.30, 0.55), 0.0096, 0.0066)
+    release, catch, shape = targets
     # (3.095 - 2.95) / 2.95 = +4.9 %
-    assert release.met and 'median |v| 3.095 m/s over 20 tosses' in release.measured
-    assert '+4.9 %' in release.measured and release.target == 'within 5 %'
-    assert catch.met and catch.target == 'at least 19/20'
-    assert catch.measured == '19/20 inside the demonstrated 0.30..0.55 m, caught at 0.30..0.60 m'
-    assert shape.met and '1.45 x' in shape.measured
-    assert shape.line() == ("target: shape distance: 9.6 mm, 1.45 x the demonstrations' own "
-                            '6.6 mm (target: at most 1.5 x): met')
+    assert release.met and release.components == ('x', 'z') and len(release.speeds) == 20
+    assert release.median == pytest.approx(3.095) and release.planned == pytest.approx(2.95)
+    assert release.error == pytest.approx(3.095 / 2.95 - 1.0)
+    assert catch.met and (catch.inside, catch.needed, catch.cycles) == (19, 19, 20)
+    assert shape.met and shape.ratio == pytest.approx(0.0096 / 0.0066)
+    release_line, catch_line, shape_line = target_lines(targets)
+    assert release_line == ('target: release speed: median |v| 3.095 m/s over 20 tosses '
+                            '(3.00..3.19), planned 2.950 m/s, +4.9 % (target: within 5 %): met')
+    assert catch_line == ('target: catch x: 19/20 inside the demonstrated 0.30..0.55 m, caught '
+                          'at 0.30..0.60 m (target: at least 19/20): met')
+    assert shape_line == ("target: shape distance: 9.6 mm, 1.45 x the demonstrations' own "
+                          '6.6 mm (target: at most 1.5 x): met')
 
 
 def test_quality_targets_that_are_missed_say_so():
     vz = [3.2] * 20
     xs = [0.40] * 18 + [0.60, None]
     metrics = [_cycle(k + 1, 0.0, vz[k], xs[k]) for k in range(20)]
-    release, catch, shape = quality_targets(metrics, 20, {'z': 3.0}, (0.30, 0.55), 0.0107,
-                                            0.007)
+    targets = quality_targets(metrics, 20, {'z': 3.0}, (0.30, 0.55), 0.0107, 0.007)
+    release, catch, shape = targets
+    release_line, catch_line, shape_line = target_lines(targets)
     # Only vz is planned: the speed compared is |vz|, 3.2 against 3.0, +6.7 %.
-    assert not release.met and 'median |vz| 3.200 m/s' in release.measured
-    assert release.line().endswith('+6.7 % (target: within 5 %): NOT met')
-    assert not catch.met and catch.measured.startswith('18/20 inside')
-    assert catch.target == 'at least 19/20'
-    assert not shape.met and '1.53 x' in shape.measured
+    assert not release.met and release.median == pytest.approx(3.2)
+    assert release_line.startswith('target: release speed: median |vz| 3.200 m/s')
+    assert release_line.endswith('+6.7 % (target: within 5 %): NOT met')
+    assert not catch.met and catch.inside == 18 and catch.needed == 19
+    assert catch_line.startswith('target: catch x: 18/20 inside')
+    assert catch_line.endswith('(target: at least 19/20): NOT met')
+    assert not shape.met and '1.53 x' in shape_line and shape_line.endswith('NOT met')
     # Fewer cycles than asked: the missing ones count as missed catches.
-    assert not quality_targets(metrics[:18], 20, {'z': 3.0}, (0.3, 0.55), 0.007, 0.007)[1].met
-    assert not quality_targets([], 20, {}, (0.3, 0.55), 0.007, 0.007)[0].met
+    assert not quality_targets(metrics[:18], 20, {'z': 3.0}, (0.3, 0.55), 0.007, 0.007).catch.met
+    unplanned = quality_targets([], 20, {}, (0.3, 0.55), 0.007, 0.007)
+    assert not unplanned.release.met
+    assert target_lines(unplanned)[0] == (
+        'target: release speed: no planned release velocity (the task does not constrain the '
+        'toss) (target: within 5 %): NOT met')
+    no_toss = quality_targets([], 20, {'z': 3.0}, (0.3, 0.55), 0.007, 0.007)
+    assert not no_toss.release.met and math.isnan(no_toss.release.median)
+    assert 'release speed: no toss, planned 3.000 m/s' in target_lines(no_toss)[0]
     with pytest.raises(AnalysisError, match='planned_release'):
         quality_targets(metrics, 20, {'y': 1.0}, (0.3, 0.55), 0.007, 0.007)
 
