@@ -14,7 +14,9 @@ import sys
 
 from builtin_interfaces.msg import Duration
 from motion_model.demo import loop_config
-from motion_model.demo import soak
+from motion_model.testing.soak.checks import beyond_limits, hand_beyond_limits, interpolated_peaks
+from motion_model.testing.soak.report import fault_summary, rss_growth, TARGETS, targets
+from motion_model.testing.soak.schedule import Fault, FAULT_KINDS, first_after, schedule, SoakError
 import numpy as np
 import pytest
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
@@ -22,30 +24,30 @@ from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
 def test_schedule_has_every_kind_once_first_within_the_window():
     rng = np.random.default_rng(3)
-    faults = soak.schedule(rng, duration_s=600.0, warmup_s=20.0, tail_s=30.0, interval_s=10.0)
+    faults = schedule(rng, duration_s=600.0, warmup_s=20.0, tail_s=30.0, interval_s=10.0)
     kinds = [f.kind for f in faults]
-    assert sorted(kinds[:len(soak.FAULT_KINDS)]) == sorted(soak.FAULT_KINDS)
+    assert sorted(kinds[:len(FAULT_KINDS)]) == sorted(FAULT_KINDS)
     assert len(faults) == 55        # (600 - 30 - 20) / 10
     times = np.array([f.at_s for f in faults])
     assert times[0] > 20.0 and times[-1] < 570.0
     assert np.all(np.diff(times) >= 0.4 * 10.0 - 1e-9)
     # Seeded: the same faults for the same seed.
-    again = soak.schedule(np.random.default_rng(3), 600.0, 20.0, 30.0, 10.0)
+    again = schedule(np.random.default_rng(3), 600.0, 20.0, 30.0, 10.0)
     assert [(f.kind, f.at_s) for f in again] == [(f.kind, f.at_s) for f in faults]
 
 
 def test_schedule_fits_every_kind_into_a_short_run_or_says_it_cannot():
-    faults = soak.schedule(np.random.default_rng(0), 120.0, 20.0, 20.0, 15.0)
-    assert sorted(f.kind for f in faults) == sorted(soak.FAULT_KINDS)
-    with pytest.raises(soak.SoakError, match=r'10 kinds need at least 50 s'):
-        soak.schedule(np.random.default_rng(0), 60.0, 20.0, 20.0, 15.0)
+    faults = schedule(np.random.default_rng(0), 120.0, 20.0, 20.0, 15.0)
+    assert sorted(f.kind for f in faults) == sorted(FAULT_KINDS)
+    with pytest.raises(SoakError, match=r'10 kinds need at least 50 s'):
+        schedule(np.random.default_rng(0), 60.0, 20.0, 20.0, 15.0)
 
 
 def test_first_after():
-    assert soak.first_after([1.0, 2.0, 5.0], 2.0) == pytest.approx(3.0)
-    assert soak.first_after([1.0, 2.0, 5.0], 0.5) == pytest.approx(0.5)
-    assert soak.first_after([1.0, 2.0], 2.5) is None
-    assert soak.first_after([], 0.0) is None
+    assert first_after([1.0, 2.0, 5.0], 2.0) == pytest.approx(3.0)
+    assert first_after([1.0, 2.0, 5.0], 0.5) == pytest.approx(0.5)
+    assert first_after([1.0, 2.0], 2.5) is None
+    assert first_after([], 0.0) is None
 
 
 def _trajectory(names, positions, velocities=None):
@@ -65,18 +67,18 @@ def test_beyond_limits_counts_the_points_a_trajectory_sends_beyond_the_urdf():
     names = list(kinematics.joint_names)
     middle = (limits.lower + limits.upper) / 2
     inside = [middle, middle + 0.01, middle + 0.02]
-    assert soak.beyond_limits(_trajectory(names, inside), kinematics) == (0, '')
+    assert beyond_limits(_trajectory(names, inside), kinematics) == (0, '')
     # The joints in another order are read by name.
-    assert soak.beyond_limits(_trajectory(names[::-1], [q[::-1] for q in inside]),
-                              kinematics)[0] == 0
+    assert beyond_limits(_trajectory(names[::-1], [q[::-1] for q in inside]),
+                         kinematics)[0] == 0
     above = [middle, np.array([limits.upper[0] + 0.01, middle[1]]),
              np.array([limits.upper[0] + 0.02, middle[1]])]
-    points, text = soak.beyond_limits(_trajectory(names, above), kinematics)
+    points, text = beyond_limits(_trajectory(names, above), kinematics)
     assert points == 2 and names[0] in text and 'position' in text
     fast = [v * limits.velocity for v in (0.5, 1.01, 0.9)]
-    points, text = soak.beyond_limits(_trajectory(names, inside, fast), kinematics)
+    points, text = beyond_limits(_trajectory(names, inside, fast), kinematics)
     assert points == 2 and 'velocity' in text     # the second point, both joints
-    assert soak.beyond_limits(_trajectory(['a', 'b'], inside), kinematics)[0] == 3
+    assert beyond_limits(_trajectory(['a', 'b'], inside), kinematics)[0] == 3
 
 
 def test_hand_beyond_limits_checks_speed_and_acceleration_norms():
@@ -89,11 +91,11 @@ def test_hand_beyond_limits_checks_speed_and_acceleration_norms():
         velocity.linear.x, velocity.linear.z, acceleration.linear.z = vx, vz, az
         msg.points.append(MultiDOFJointTrajectoryPoint(velocities=[velocity],
                                                        accelerations=[acceleration]))
-    assert soak.hand_beyond_limits(msg, 5.0, 0.0)[0] == 1      # |(3, 4.1)| > 5
-    points, text = soak.hand_beyond_limits(msg, 5.0, 120.0)
+    assert hand_beyond_limits(msg, 5.0, 0.0)[0] == 1      # |(3, 4.1)| > 5
+    points, text = hand_beyond_limits(msg, 5.0, 120.0)
     assert points == 2 and 'speed' in text and 'acceleration 121' in text
-    assert soak.hand_beyond_limits(msg, 0.0, 0.0) == (0, '')    # no limits set
-    assert soak.hand_beyond_limits(msg, 6.0, 200.0) == (0, '')
+    assert hand_beyond_limits(msg, 0.0, 0.0) == (0, '')    # no limits set
+    assert hand_beyond_limits(msg, 6.0, 200.0) == (0, '')
 
 
 def test_interpolated_peaks_see_what_the_points_do_not():
@@ -112,61 +114,61 @@ def test_interpolated_peaks_see_what_the_points_do_not():
 
     # At rest at both points, 0.95 of the speed limit on average: the spline's peak is beyond.
     stop_and_go = message(0.0)
-    assert soak.beyond_limits(stop_and_go, kinematics) == (0, '')
-    excursion, speed = soak.interpolated_peaks(stop_and_go, kinematics)
+    assert beyond_limits(stop_and_go, kinematics) == (0, '')
+    excursion, speed = interpolated_peaks(stop_and_go, kinematics)
     assert speed == pytest.approx(0.95 * 1.875, rel=0.01)      # a quintic's peak speed
     assert excursion < 0.0
     # At the average speed throughout: the spline is a line, within the limit.
-    _, speed = soak.interpolated_peaks(message(0.95), kinematics)
+    _, speed = interpolated_peaks(message(0.95), kinematics)
     assert speed == pytest.approx(0.95, rel=1e-6)
 
 
 def _report(**changes):
-    faults = [soak.Fault(kind, 30.0 + i, 30.0 + i, 30.5 + i, True, True,
-                         resume_catch_s=1.0, resume_cycle_s=2.0,
-                         resume_tracker_s=0.5 if kind == 'tracker_replug' else None)
-              for i, kind in enumerate(soak.FAULT_KINDS)]
-    report = {'fault_summary': soak.fault_summary(faults), 'crashes': [], 'stalls': [],
+    faults = [Fault(kind, 30.0 + i, 30.0 + i, 30.5 + i, True, True,
+                    resume_catch_s=1.0, resume_cycle_s=2.0,
+                    resume_tracker_s=0.5 if kind == 'tracker_replug' else None)
+              for i, kind in enumerate(FAULT_KINDS)]
+    report = {'fault_summary': fault_summary(faults), 'crashes': [], 'stalls': [],
               'tracebacks': {'arm_sim': 0}, 'catches': 30, 'exit_codes': {'arm_sim': 0},
               'limits': {'points_beyond': 0, 'messages': 100},
-              'rss': [{'node': 'arm_sim', 'growth': soak.rss_growth(100, 105)}]}
+              'rss': [{'node': 'arm_sim', 'growth': rss_growth(100, 105)}]}
     report.update(changes)
     return report
 
 
 def test_targets_met_and_each_one_missed():
-    met = soak.targets(_report())
+    met = targets(_report())
     assert all(entry['met'] for entry in met.values()), met
-    assert set(met) == set(soak.TARGETS)
+    assert set(met) == set(TARGETS)
     missed = {
         'crashes': _report(crashes=[{'node': 'arm_sim'}]),
         'stalls': _report(stalls=[{'t_s': 50.0, 'quiet_s': 30.0}]),
         'tracebacks': _report(tracebacks={'arm_sim': 1}),
-        'rss_growth': _report(rss=[{'node': 'arm_sim', 'growth': soak.rss_growth(100, 111)}]),
+        'rss_growth': _report(rss=[{'node': 'arm_sim', 'growth': rss_growth(100, 111)}]),
         'beyond_limits': _report(limits={'points_beyond': 1, 'messages': 100}),
         'clean_exit': _report(exit_codes={'arm_sim': -2}),
     }
     for name, report in missed.items():
-        result = soak.targets(report)
+        result = targets(report)
         assert [n for n, e in result.items() if not e['met']] == [name]
 
 
 def test_a_fault_without_a_catch_after_it_or_not_injected_misses_its_target():
-    faults = [soak.Fault(kind, 30.0, 30.0, 31.0, True, True, resume_catch_s=1.0,
-                         resume_tracker_s=0.5) for kind in soak.FAULT_KINDS]
+    faults = [Fault(kind, 30.0, 30.0, 31.0, True, True, resume_catch_s=1.0,
+                    resume_tracker_s=0.5) for kind in FAULT_KINDS]
     faults[0].resume_catch_s = None
-    summary = soak.fault_summary(faults)
+    summary = fault_summary(faults)
     assert summary[faults[0].kind]['resumed'] == 0
-    assert not soak.targets(_report(fault_summary=summary))['resumed']['met']
+    assert not targets(_report(fault_summary=summary))['resumed']['met']
     faults[0].resume_catch_s = 1.0
     faults[1].injected = False
-    summary = soak.fault_summary(faults)
-    result = soak.targets(_report(fault_summary=summary))
+    summary = fault_summary(faults)
+    result = targets(_report(fault_summary=summary))
     assert not result['faults_injected']['met']
     assert result['faults_injected']['value'] == [faults[1].kind]
     faults[1].injected = True
     faults[2].expected = False      # e.g. a corrupt model accepted
-    assert not soak.targets(_report(fault_summary=soak.fault_summary(faults)))['answers']['met']
+    assert not targets(_report(fault_summary=fault_summary(faults)))['answers']['met']
 
 
 @pytest.mark.timeout(300)

@@ -1,0 +1,135 @@
+"""The soak's verdict: what it must show (:data:`TARGETS`), per fault kind, and the table.
+
+ROS-free. :func:`fault_summary` counts the faults by kind and how the loop resumed after them,
+:func:`targets` holds a finished run's report against :data:`TARGETS`, and
+:func:`table_lines` is what the soak prints.
+"""
+
+from __future__ import annotations
+
+import statistics
+from typing import Any, Dict, List, Optional, Sequence, Tuple
+
+from motion_model.testing.soak.schedule import Fault, FAULT_KINDS
+
+__all__ = ['TARGETS', 'RSS_GROWTH_LIMIT', 'fault_summary', 'rss_growth', 'targets',
+           'table_lines']
+
+#: What a soak must show; any one missed makes the exit code 1.
+TARGETS = {
+    'crashes': 'no node exited on its own',
+    'stalls': 'no 30 s without a phase start or end while a goal ran (STALL_S)',
+    'tracebacks': "no traceback in any node's log",
+    'rss_growth': 'resident memory of every node grew by less than 10% after the warm-up',
+    'beyond_limits': 'no joint trajectory point beyond the URDF limits, no hand plan point '
+                     "beyond the server's max_velocity or max_acceleration",
+    'faults_injected': 'every fault kind injected at least once',
+    'answers': 'every good model loaded, every corrupt one refused',
+    'resumed': 'a catch after every fault (and tracker poses after every replug)',
+    'clean_exit': 'every node exited with 0 on SIGINT at the end',
+}
+RSS_GROWTH_LIMIT = 0.10
+
+
+def fault_summary(faults: Sequence[Fault]) -> Dict[str, Dict[str, Any]]:
+    """Return per kind: how many injected, answered as expected, resumed, and resume times [s].
+
+    Only injected faults count; ``resumed`` counts those followed by a catch (for
+    ``tracker_replug`` also by a tracker pose).
+    """
+    summary: Dict[str, Dict[str, Any]] = {}
+    for kind in FAULT_KINDS:
+        done = [f for f in faults if f.kind == kind and f.injected]
+        entry: Dict[str, Any] = {
+            'injected': len(done), 'expected': sum(f.expected for f in done),
+            'resumed': sum(_resumed(f) for f in done)}
+        for key in ('resume_catch_s', 'resume_cycle_s', 'resume_tracker_s'):
+            values = [getattr(f, key) for f in done if getattr(f, key) is not None]
+            if values:
+                entry[key] = {'median': statistics.median(values), 'max': max(values)}
+        summary[kind] = entry
+    return summary
+
+
+def _resumed(fault: Fault) -> bool:
+    if fault.kind == 'tracker_replug' and fault.resume_tracker_s is None:
+        return False
+    return fault.resume_catch_s is not None
+
+
+def rss_growth(start: Optional[int], end: Optional[int]) -> Optional[float]:
+    """Return the relative growth from `start` to `end` (None when either is unknown)."""
+    if not start or end is None:
+        return None
+    return (end - start) / start
+
+
+def targets(report: Dict[str, Any]) -> Dict[str, Dict[str, Any]]:
+    """Return, per entry of :data:`TARGETS`, the value the report shows and whether it is met."""
+    summary = report['fault_summary']
+    growths = [r['growth'] for r in report['rss'] if r['growth'] is not None]
+    missing_rss = [r['node'] for r in report['rss'] if r['growth'] is None]
+    unanswered = sum(s['injected'] - s['expected'] for s in summary.values())
+    unresumed = sum(s['injected'] - s['resumed'] for s in summary.values())
+    not_injected = [k for k, s in summary.items() if s['injected'] == 0]
+    unclean = {k: v for k, v in report['exit_codes'].items() if v != 0}
+    values: Dict[str, Tuple[Any, bool]] = {
+        'crashes': (len(report['crashes']), not report['crashes']),
+        'stalls': (len(report['stalls']), not report['stalls']),
+        'tracebacks': (sum(report['tracebacks'].values()),
+                       not any(report['tracebacks'].values())),
+        'rss_growth': (max(growths) if growths else None,
+                       bool(growths) and max(growths) < RSS_GROWTH_LIMIT and not missing_rss),
+        'beyond_limits': (report['limits']['points_beyond'],
+                          report['limits']['points_beyond'] == 0
+                          and report['limits']['messages'] > 0),
+        'faults_injected': (not_injected or 'all', not not_injected),
+        'answers': (unanswered, unanswered == 0),
+        'resumed': (unresumed, unresumed == 0 and report['catches'] > 0),
+        'clean_exit': (unclean or 'all 0', not unclean),
+    }
+    return {name: {'value': value, 'met': met, 'target': TARGETS[name]}
+            for name, (value, met) in values.items()}
+
+
+def table_lines(report: Dict[str, Any]) -> List[str]:
+    """Return the printed report: the loop, memory, faults and the targets."""
+    lines = [f"soak: {report['duration_s'] / 60:.1f} min, seed {report['seed']}: "
+             f"{report['cycles']} cycles, {report['catches']} catches, {report['drops']} drops, "
+             f"{report['tosses']} tosses; goals {report['goals']['accepted']} accepted, "
+             f"{report['goals']['succeeded']} succeeded, {report['goals']['rejected']} "
+             f"rejected; crashes {len(report['crashes'])}, stalls {len(report['stalls'])}; "
+             'joint trajectories checked '
+             f"{report['limits']['messages']} ({report['limits']['points']} points) and hand "
+             f"plans {report['limits']['hand_messages']}, points beyond the limits "
+             f"{report['limits']['points_beyond']}",
+             'interpolated between the points (informational): '
+             f"{report['limits']['interpolated_beyond_messages']} trajectories leave the "
+             f"limits; peak speed {report['limits']['interpolated_speed_ratio']:.3f} of the "
+             f"limit, position {report['limits']['interpolated_excursion_rad']:+.4f} rad "
+             'beyond it']
+    lines.append(f"{'node':<24}{'RSS start MB':>13}{'RSS end MB':>12}{'growth':>9}"
+                 f"{'tracebacks':>12}{'exit':>6}")
+    for row in report['rss']:
+        growth = '-' if row['growth'] is None else f"{row['growth'] * 100:+.1f}%"
+        start = '-' if row['start_bytes'] is None else f"{row['start_bytes'] / 2 ** 20:.1f}"
+        end = '-' if row['end_bytes'] is None else f"{row['end_bytes'] / 2 ** 20:.1f}"
+        lines.append(f"{row['node']:<24}{start:>13}{end:>12}{growth:>9}"
+                     f"{report['tracebacks'].get(row['node'], 0):>12}"
+                     f"{str(report['exit_codes'].get(row['node'], '-')):>6}")
+    lines.append(f"{'fault':<24}{'injected':>9}{'expected':>9}{'resumed':>8}"
+                 f"{'to catch s (median/max)':>26}{'to cycle s':>16}{'tracker s':>14}")
+
+    def times(entry: Dict[str, Any], key: str) -> str:
+        value = entry.get(key)
+        return '-' if value is None else f"{value['median']:.2f}/{value['max']:.2f}"
+
+    for kind, entry in report['fault_summary'].items():
+        lines.append(f"{kind:<24}{entry['injected']:>9}{entry['expected']:>9}"
+                     f"{entry['resumed']:>8}{times(entry, 'resume_catch_s'):>26}"
+                     f"{times(entry, 'resume_cycle_s'):>16}"
+                     f"{times(entry, 'resume_tracker_s'):>14}")
+    for name, entry in report['targets'].items():
+        lines.append(f"{'met' if entry['met'] else 'MISSED':<7}{name}: {entry['value']} "
+                     f"({entry['target']})")
+    return lines
