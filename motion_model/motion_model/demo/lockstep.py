@@ -21,6 +21,20 @@ import sys
 import time
 from typing import Any, Callable, Dict, List, Mapping, Optional, Sequence
 
+from motion_model.core import TaskModel
+from motion_model.demo import loop_config
+from motion_model.demo.metrics import cycle_metrics, summarize
+from motion_model.demo.monitor import Recorder
+from motion_model.demo.report_text import summary_line
+from motion_model.demo.run_log import save_log
+from motion_model.nodes.arm_sim import ArmSimNode
+from motion_model.nodes.juggling_world import JugglingWorldNode
+from motion_model.nodes.trajectory_server import TrajectoryServerNode
+import rclpy
+from rclpy.executors import ShutdownException, SingleThreadedExecutor, TimeoutException
+from rclpy.parameter import Parameter
+from rosgraph_msgs.msg import Clock
+
 __all__ = ['LockstepLoop', 'LockstepError', 'node_parameters', 'main']
 
 #: Simulated time at which the run starts [ns] (a round second, not 0: 0 reads as "unset").
@@ -51,13 +65,7 @@ def node_parameters(name: str, config_dir: pathlib.Path,
     list of rclpy.parameter.Parameter
         For ``Node(parameter_overrides=...)``.
     """
-    import yaml
-    from rclpy.parameter import Parameter
-
-    path = config_dir / f'{name}.yaml'
-    document = yaml.safe_load(path.read_text()) or {}
-    section = document.get(f'/{name}', document.get(name, {})) or {}
-    values = dict(section.get('ros__parameters', {}) or {})
+    values = loop_config.yaml_parameters(name, config_dir)
     values.update(overrides or {})
     values['use_sim_time'] = True
     return [Parameter(key, value=value) for key, value in values.items()]
@@ -81,15 +89,6 @@ class LockstepLoop:
 
     def __init__(self, config_dir: pathlib.Path, overrides: Mapping[str, Mapping[str, Any]],
                  domain: int, mode: str = 'trajectory') -> None:
-        import rclpy
-        from rclpy.executors import SingleThreadedExecutor
-        from rosgraph_msgs.msg import Clock
-
-        from motion_model.demo.monitor import Recorder
-        from motion_model.nodes.arm_sim import ArmSimNode
-        from motion_model.nodes.juggling_world import JugglingWorldNode
-        from motion_model.nodes.trajectory_server import TrajectoryServerNode
-
         self.context = rclpy.Context()
         rclpy.init(context=self.context, domain_id=domain)
         self.executor = SingleThreadedExecutor(context=self.context)
@@ -101,12 +100,12 @@ class LockstepLoop:
         try:
             self._clock_node = rclpy.create_node(
                 'lockstep_clock', context=self.context, start_parameter_services=False,
-                parameter_overrides=[rclpy.parameter.Parameter('use_sim_time', value=False)])
+                parameter_overrides=[Parameter('use_sim_time', value=False)])
             self._clock_pub = self._clock_node.create_publisher(Clock, '/clock', 10)
             self._clock_msg = Clock()
             self._monitor_node = rclpy.create_node(
                 'juggling_demo_monitor', context=self.context, start_parameter_services=False,
-                parameter_overrides=[rclpy.parameter.Parameter('use_sim_time', value=True)])
+                parameter_overrides=[Parameter('use_sim_time', value=True)])
             self.nodes.append(self._monitor_node)
             self.recorder = Recorder(self._monitor_node, mode)
             for name in NODES:
@@ -130,8 +129,6 @@ class LockstepLoop:
 
     def drain(self) -> int:
         """Run every ready callback until none is; return how many ran."""
-        from rclpy.executors import ShutdownException, TimeoutException
-
         ran = 0
         while True:
             try:
@@ -215,17 +212,13 @@ def parse_args(argv: Optional[Sequence[str]]) -> argparse.Namespace:
 
 def main(argv: Optional[Sequence[str]] = None) -> int:
     """Console script ``juggling_sim``: a lockstep run with a model; print its summary."""
-    import os
-
-    from motion_model.demo.loop_config import config_dir, loop_overrides
-    from motion_model.sim import analysis
-
     args = parse_args(sys.argv[1:] if argv is None else argv)
-    overrides = loop_overrides(pathlib.Path(args.model), args.seed)
+    overrides = loop_config.loop_overrides(pathlib.Path(args.model), args.seed)
     overrides['trajectory_server']['output_mode'] = args.mode
     overrides['arm_sim']['input_mode'] = args.mode
     started = time.monotonic()
-    loop = LockstepLoop(config_dir(), overrides, 1 + (os.getpid() * 13) % 200, args.mode)
+    loop = LockstepLoop(loop_config.config_dir(), overrides, loop_config.run_domain_id(),
+                        args.mode)
     try:
         result = loop.execute(args.cycles)
         log = loop.recorder.log()
@@ -236,21 +229,19 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         loop.close()
     wall = time.monotonic() - started
     first = next(iter(loop_phase_order(args.model)))
-    metrics = analysis.cycle_metrics(log, first, {})
-    summary = analysis.summarize(log, metrics, args.cycles, replans=int(result.replans))
+    metrics = cycle_metrics(log, first, {})
+    summary = summarize(log, metrics, args.cycles, replans=int(result.replans))
     if args.log:
-        analysis.save_log(args.log, log)
+        save_log(args.log, log)
     simulated = log.ee.times[-1] - log.ee.times[0] if log.ee.times.size else 0.0
     print(f'lockstep: {simulated:.1f} simulated s in {wall:.1f} wall s '
           f'({simulated / wall:.2f} x real time)')
-    print(analysis.summary_line(summary))
+    print(summary_line(summary))
     return 0 if result.success else 1
 
 
 def loop_phase_order(model_file: str) -> Sequence[str]:
     """Return the phase names of a model file, in task order."""
-    from motion_model.core import TaskModel
-
     return [str(name) for name in TaskModel.load(model_file).phases]
 
 

@@ -1,35 +1,63 @@
 """The simulated loop's configuration, shared by the demo, its lockstep mode and the soak.
 
 Where the installed config files are, the bundled recording, the parameters the demo sets on
-top of config/ (the configuration `juggling_sim.launch.py` uses too), and the simulated arm as
-its config/arm_sim.yaml describes it.
+top of config/ (the configuration `juggling_sim.launch.py` uses too), the simulated arm as its
+config/arm_sim.yaml describes it, and how the demo and the soak take their command line: the
+options they share, with their defaults, and their parsers (:class:`LoopCommand`).
 """
 
 from __future__ import annotations
 
+import argparse
+from dataclasses import dataclass
+import os
 import pathlib
-from typing import Any, Dict, Optional, Tuple
+from typing import Any, Callable, Dict, Optional, Sequence, Tuple
 
-__all__ = ['config_dir', 'default_bag', 'loop_overrides', 'arm_kinematics', 'arm_geometry']
+from ament_index_python.packages import get_package_share_directory
+from motion_model import robot
+from motion_model.core.segmentation import TaskSpec
+import yaml
+
+__all__ = ['config_dir', 'default_bag', 'default_task', 'yaml_parameters', 'loop_overrides',
+           'arm_kinematics', 'arm_geometry', 'LoopCommand', 'add_loop_arguments',
+           'with_loop_defaults', 'run_domain_id']
 
 
 def config_dir() -> pathlib.Path:
     """Return the installed package's config directory (share/motion_model/config)."""
-    from ament_index_python.packages import get_package_share_directory
-
     return pathlib.Path(get_package_share_directory('motion_model')) / 'config'
 
 
 def default_bag() -> pathlib.Path:
     """Return the bundled demonstrations: share/motion_model/data, else the source tree's."""
-    from ament_index_python.packages import get_package_share_directory
-
     installed = pathlib.Path(get_package_share_directory('motion_model')) / 'data'
     source = pathlib.Path(__file__).resolve().parents[3] / 'data'
     for root in (installed, source):
         if (root / 'juggling_demonstrations').exists():
             return root / 'juggling_demonstrations'
     return installed / 'juggling_demonstrations'
+
+
+def default_task() -> pathlib.Path:
+    """Return the package's juggling task file (config/juggling_task.yaml)."""
+    return config_dir() / 'juggling_task.yaml'
+
+
+def yaml_parameters(node: str, directory: Optional[pathlib.Path] = None) -> Dict[str, Any]:
+    """Return the parameters of `node` in its config YAML (``/node: ros__parameters:``).
+
+    Parameters
+    ----------
+    node : str
+        Node name; its file is ``<directory>/<node>.yaml``.
+    directory : pathlib.Path, optional
+        Where the file is (default the installed :func:`config_dir`).
+    """
+    path = (config_dir() if directory is None else directory) / f'{node}.yaml'
+    document = yaml.safe_load(path.read_text()) or {}
+    section = document.get(f'/{node}', document.get(node, {})) or {}
+    return dict(section.get('ros__parameters', {}) or {})
 
 
 def loop_overrides(model_path: pathlib.Path, seed: int,
@@ -40,9 +68,7 @@ def loop_overrides(model_path: pathlib.Path, seed: int,
     height the world predicts the catch at come from config/ (the bundled model's means), the
     configuration juggling_sim.launch.py uses too.
     """
-    from motion_model.core.segmentation import TaskSpec
-
-    task_file = pathlib.Path(task) if task else config_dir() / 'juggling_task.yaml'
+    task_file = pathlib.Path(task) if task else default_task()
     TaskSpec.load(task_file)    # a bad task file fails here, before any process starts
     return {
         'juggling_world': {},
@@ -51,18 +77,13 @@ def loop_overrides(model_path: pathlib.Path, seed: int,
                               'task_file': str(task_file.resolve()), 'seed': seed}}
 
 
-def arm_kinematics() -> Tuple[Any, str]:
+def arm_kinematics() -> Tuple[robot.Kinematics, str]:
     """Return the simulated arm's :class:`motion_model.robot.Kinematics` and its elbow branch.
 
     Read from config/arm_sim.yaml: its URDF (the installed planar_arm.urdf unless it names
     another), base and tip links, the configuration the loop's arm_sim runs with.
     """
-    import yaml
-
-    from motion_model import robot
-
-    arm = yaml.safe_load((config_dir() / 'arm_sim.yaml').read_text())['/arm_sim'][
-        'ros__parameters']
+    arm = yaml_parameters('arm_sim')
     kinematics = robot.Kinematics.from_urdf(
         str(arm.get('robot_description_file') or robot.planar_arm_urdf()),
         str(arm.get('base_link', 'base_link')), str(arm.get('tip_link', 'hand')))
@@ -71,8 +92,106 @@ def arm_kinematics() -> Tuple[Any, str]:
 
 def arm_geometry() -> Tuple[Tuple[float, float], str]:
     """Return the simulated arm's link lengths [m] (from its URDF) and its elbow branch."""
+    # Imported here: the node module imports rclpy, which `motion-model --help` (it imports
+    # this module) has no need of; top-level once urdf_geometry leaves the node (issue 18).
     from motion_model.nodes.arm_sim import urdf_geometry
 
     kinematics, elbow = arm_kinematics()
     lengths = urdf_geometry(kinematics)['link_lengths']
     return (float(lengths[0]), float(lengths[1])), elbow
+
+
+# -- the command line of the demo and the soak ------------------------------------------------
+@dataclass(frozen=True)
+class LoopCommand:
+    """A command that runs the loop (the demo, the soak): its options, checks and run.
+
+    Attributes
+    ----------
+    name : str
+        The ``motion-model`` subcommand.
+    summary : str
+        Its line in ``motion-model --help``.
+    doc : str
+        Its module docstring: the first paragraph is the description.
+    add_arguments : callable
+        ``add_arguments(parser)`` adds its own options; :func:`add_loop_arguments` the shared
+        ones.
+    check : callable
+        ``check(parser, args)`` refuses bad values with ``parser.error``.
+    run : callable
+        ``run(args) -> int``: runs with the checked options and the defaults filled in.
+    startup_timeout_s : float
+        The default of ``--startup-timeout`` [s].
+    """
+
+    name: str
+    summary: str
+    doc: str
+    add_arguments: Callable[[argparse.ArgumentParser], None]
+    check: Callable[[argparse.ArgumentParser, argparse.Namespace], None]
+    run: Callable[[argparse.Namespace], int]
+    startup_timeout_s: float
+
+    def _options(self, parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
+        self.add_arguments(parser)
+        add_loop_arguments(parser, self.startup_timeout_s)
+        parser.set_defaults(func=lambda args: self.run(self.checked(parser, args)))
+        return parser
+
+    def checked(self, parser: argparse.ArgumentParser,
+                args: argparse.Namespace) -> argparse.Namespace:
+        """Return parsed `args` checked, with the defaults filled in."""
+        self.check(parser, args)
+        return with_loop_defaults(args)
+
+    def register(self, subparsers: Any) -> argparse.ArgumentParser:
+        """Add the subcommand to ``motion-model``'s `subparsers`; return its parser."""
+        return self._options(subparsers.add_parser(
+            self.name, help=self.summary, description=self.doc.split('\n\n')[0],
+            formatter_class=argparse.ArgumentDefaultsHelpFormatter))
+
+    def main(self, argv: Optional[Sequence[str]] = None) -> int:
+        """Run the command with the command-line options `argv`; return the exit code."""
+        parser = self._options(argparse.ArgumentParser(
+            prog=f'motion-model {self.name}', description=self.doc.split('\n\n')[0],
+            formatter_class=argparse.ArgumentDefaultsHelpFormatter))
+        args = parser.parse_args(argv)
+        return int(args.func(args))
+
+
+def add_loop_arguments(parser: argparse.ArgumentParser, startup_timeout_s: float) -> None:
+    """Add what the demo and the soak both take: the training, the model, the DDS domain.
+
+    Their defaults that depend on the installation (the bundled bag, the package's task file)
+    and the domain derived from the pid are filled in by :func:`with_loop_defaults`, after
+    parsing: ``--help`` and the generated docs show no path of this machine.
+    """
+    group = parser.add_argument_group(
+        'the model and the loop', 'as `motion-model demo` and `motion-model soak` both take them')
+    group.add_argument('--bag', default=None,
+                       help='demonstrations to train from (rosbag2 directory; default: the '
+                       'bundled data/juggling_demonstrations)')
+    group.add_argument('--task', default=None,
+                       help="task file (default: the package's config/juggling_task.yaml)")
+    group.add_argument('--model', default=None,
+                       help='use this model file instead of training from the bag')
+    group.add_argument('--domain-id', type=int, default=None,
+                       help='ROS_DOMAIN_ID of the run (default: one derived from the pid)')
+    group.add_argument('--startup-timeout', type=float, default=startup_timeout_s,
+                       help='seconds for the processes to come up and connect')
+
+
+def with_loop_defaults(args: argparse.Namespace) -> argparse.Namespace:
+    """Fill in the defaults of :func:`add_loop_arguments` left open; return `args`."""
+    if args.bag is None:
+        args.bag = str(default_bag())
+    if args.task is None:
+        args.task = str(default_task())
+    args.domain_id = run_domain_id(args.domain_id)
+    return args
+
+
+def run_domain_id(requested: Optional[int] = None) -> int:
+    """Return `requested`, or a ROS_DOMAIN_ID in 1..200 derived from this process's pid."""
+    return requested if requested is not None else 1 + (os.getpid() * 7) % 200

@@ -5,8 +5,9 @@ mode the server's ``cartesian_trajectory``, where a later message replaces the r
 previous one from its first point's time; in stream mode ``setpoint``), the arm's
 ``tracking_error``, the ``ball``, the ``phase`` marks and the world's ``events``. The
 arm's joint angles (for the GIF) are computed from the hand by inverse kinematics
-(:func:`with_joints_from_hand`), not recorded. It serves both modes: a node of its own context
-watching the processes, or one more node on the lockstep simulation's executor.
+(:func:`motion_model.demo.pictures.with_joints_from_hand`), not recorded. The
+:class:`Recorder` serves both modes: on the :class:`Monitor`'s node, in a context of its own
+watching the processes, or on one more node of the lockstep simulation's executor.
 """
 
 from __future__ import annotations
@@ -15,10 +16,18 @@ import math
 import time
 from typing import Any, Dict, List, Tuple
 
-from motion_model.sim.analysis import EventMark, PhaseMark, RunLog, series
+from geometry_msgs.msg import PointStamped, PoseStamped, Vector3Stamped
+from motion_model.demo.run_log import EventMark, PhaseMark, RunLog, series
+from motion_model.nodes._common import default_executor
+from motion_model_interfaces.action import ExecuteTask
+from motion_model_interfaces.msg import PhaseEvent, WorldEvent
 import numpy as np
+import rclpy
+from rclpy.action import ActionClient
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+from trajectory_msgs.msg import MultiDOFJointTrajectory
 
-__all__ = ['Recorder', 'with_joints_from_hand']
+__all__ = ['Recorder', 'Monitor']
 
 # The recorded streams: topic -> RunLog field.
 _STREAMS = {'ee_pose': 'ee', 'setpoint': 'setpoint', 'tracking_error': 'tracking_error',
@@ -38,13 +47,6 @@ class Recorder:
     """
 
     def __init__(self, node: Any, mode: str = 'trajectory') -> None:
-        from geometry_msgs.msg import PointStamped, PoseStamped, Vector3Stamped
-        from motion_model_interfaces.action import ExecuteTask
-        from motion_model_interfaces.msg import PhaseEvent, WorldEvent
-        from rclpy.action import ActionClient
-        from rclpy.qos import QoSProfile, ReliabilityPolicy
-        from trajectory_msgs.msg import MultiDOFJointTrajectory
-
         if mode not in ('trajectory', 'stream'):
             raise ValueError(f"mode: expected 'trajectory' or 'stream', got {mode!r}")
         self.mode = mode
@@ -142,32 +144,35 @@ class Recorder:
                               for t, n, p, v in self.events if t >= since])
 
 
-def with_joints_from_hand(log: RunLog, link_lengths: Tuple[float, float],
-                          elbow: str = 'up') -> RunLog:
-    """Return `log` with its joint angles computed from the hand path by inverse kinematics.
+class Monitor:
+    """The demo's own node, in a context of its own, recording the run (:class:`Recorder`)."""
 
-    Parameters
-    ----------
-    log : RunLog
-        A run without joint states; its hand path ``log.ee`` ([x, z] [m]) is within reach.
-    link_lengths : tuple of float
-        The arm's two link lengths [m].
-    elbow : {'up', 'down'}
-        The arm's elbow configuration (arm_sim's ``elbow`` parameter).
+    def __init__(self, domain: int, mode: str) -> None:
+        self.context = rclpy.Context()
+        rclpy.init(context=self.context, domain_id=domain)
+        self.node = rclpy.create_node('juggling_demo_monitor', context=self.context)
+        # The nodes' executor (rclpy's EventsExecutor where it exists): the monitor takes some
+        # 700 messages a second, and the SingleThreadedExecutor rebuilt its wait set for each,
+        # most of the monitor's CPU time.  The monitor has no coroutine callbacks (the reason
+        # the trajectory_server does not use it).
+        self.executor = default_executor(self.context)
+        self.executor.add_node(self.node)
+        self.recorder = Recorder(self.node, mode)
 
-    Returns
-    -------
-    RunLog
-        The same run, ``joints`` (k, 2) [rad] at the hand's sample times.
-    """
-    import dataclasses
+    def spin(self, seconds: float = 0.05) -> None:
+        """Handle what arrives during ``seconds``.
 
-    from motion_model.sim.arm import inverse_kinematics
+        All of it, not one callback: the caller's checks (the children alive, the cycles
+        finished) then run 20 times a second instead of once per message.
+        """
+        end = time.monotonic() + seconds
+        remaining = seconds
+        while remaining > 0.0:
+            self.executor.spin_once(timeout_sec=remaining)
+            remaining = end - time.monotonic()
 
-    points = np.asarray(log.ee.values, dtype=float).reshape(-1, 2)
-    # The hand came from the arm's forward kinematics: within reach but for rounding.
-    radius = np.linalg.norm(points, axis=1, keepdims=True)
-    reach = (abs(link_lengths[0] - link_lengths[1]) + 1e-9, sum(link_lengths) - 1e-9)
-    points = points * (np.clip(radius, *reach) / np.maximum(radius, 1e-12))
-    q = np.array([inverse_kinematics(p, link_lengths, elbow) for p in points]).reshape(-1, 2)
-    return dataclasses.replace(log, joints=series(log.ee.times, q, 'joints'))
+    def close(self) -> None:
+        """Destroy the node and shut the context down."""
+        self.executor.shutdown()
+        self.node.destroy_node()
+        self.context.try_shutdown()

@@ -14,6 +14,8 @@ import signal
 import subprocess
 from typing import Any, Dict, IO, List, Optional, Sequence
 
+from ament_index_python.packages import get_package_prefix
+
 __all__ = ['NodeProcess', 'cpu_seconds', 'rss_bytes', 'group_rss_bytes', 'executable',
            'param_text', 'ros_env']
 
@@ -29,8 +31,6 @@ def ros_env(domain: int, **extra: str) -> Dict[str, str]:
 
 def executable(name: str, package: str = 'motion_model') -> str:
     """Return the path of an installed node executable, as ``ros2 run`` finds it."""
-    from ament_index_python.packages import get_package_prefix
-
     path = pathlib.Path(get_package_prefix(package), 'lib', package, name)
     if not path.exists():
         raise FileNotFoundError(f'executable {name!r} of package {package!r} not found at '

@@ -1,7 +1,8 @@
 """`motion-model demo` (`make demo`): train from the bundled bag, juggle in the simulated loop.
 
-1. Trains the task model from the bundled demonstrations (the same pipeline as
-   `motion-model train BAG --task TASK -o out/model.json --report out/report`).
+1. Trains the task model from the bundled demonstrations as
+   `motion-model train BAG --task TASK -o out/model.json --report out/report` does
+   (:func:`motion_model.training.train_task.train_task`).
 2. Starts `juggling_world`, `arm_sim` and `trajectory_server` as separate processes on a
    private ROS_DOMAIN_ID (DDS confined to this machine), each with the package's config YAML;
    the demo's own overrides go on the command line as `-p name:=value`. With `--lockstep` the
@@ -10,7 +11,7 @@
 3. Asks the server (action `~/execute_task`) for N juggling cycles with random targets and
    durations drawn from the demonstrations, records what it reports from a node of its own
    (:mod:`motion_model.demo.monitor`), prints a line per cycle, a line per quality target
-   (:func:`motion_model.sim.analysis.quality_targets`: release speed, catch x, shape distance,
+   (:func:`motion_model.demo.metrics.quality_targets`: release speed, catch x, shape distance,
    each with its target and ``met`` or ``NOT met``), and a summary whose last line reads
    `demo: catches 19/20, tosses 20/20, tracking rms 4.1 mm, replans 37, shape distance 2.3 mm`.
 4. Writes out/demo_trajectories.png (the robot's paths over the demonstrations, like the paper's
@@ -29,12 +30,26 @@ import pathlib
 import signal
 import sys
 import time
-from typing import Any, Dict, List, Optional, Sequence, Tuple
+from typing import Any, Dict, List, Optional, Sequence, Tuple, TYPE_CHECKING
 
-from motion_model.demo.loop_config import arm_geometry, config_dir, default_bag, loop_overrides
+from motion_model.core import ModelError, TaskModel
+from motion_model.core.execution import ExecutionError, TaskExecutor
+from motion_model.core.segmentation import segment_recording, TaskSpec
+from motion_model.demo import loop_config, pictures
+from motion_model.demo.metrics import (cycle_metrics, demonstrated_catch_range, quality_targets,
+                                       summarize)
 from motion_model.demo.processes import cpu_seconds, NodeProcess
+from motion_model.demo.report_text import cycle_line, summary_line, target_lines
+from motion_model.demo.run_log import longest_gaps, save_log
+from motion_model.demo.shape import ShapeTemplate
+from motion_model.training.pipeline import load_recordings
+from motion_model.training.train_task import train_task, TRAINING_ERRORS
+import yaml
 
-__all__ = ['main', 'register_cli', 'DemoError']
+if TYPE_CHECKING:
+    from motion_model.demo.monitor import Recorder
+
+__all__ = ['COMMAND', 'run', 'train', 'DemoError']
 
 # Wait this long after every node is seen before the run starts [s].
 SETTLE_S = 1.5
@@ -47,8 +62,6 @@ class DemoError(Exception):
 
 
 def _override(text: str) -> Tuple[str, str, Any]:
-    import yaml
-
     key, sep, value = text.partition('=')
     node, dot, name = key.partition('.')
     if not (sep and dot and node and name):
@@ -57,15 +70,8 @@ def _override(text: str) -> Tuple[str, str, Any]:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    """Add the demo's options to `parser`."""
-    parser.add_argument('--bag', default=None,
-                        help='demonstrations to train from (rosbag2 directory; default: the '
-                        'bundled data/juggling_demonstrations)')
-    parser.add_argument('--task', default=None,
-                        help="task file (default: the package's config/juggling_task.yaml)")
+    """Add the demo's own options to `parser` (the shared ones: :data:`COMMAND`)."""
     parser.add_argument('--out', default='out', help='output directory')
-    parser.add_argument('--model', default=None,
-                        help='use this model file instead of training (no report then)')
     parser.add_argument('--cycles', type=int, default=20, help='juggling cycles')
     parser.add_argument('--seed', type=int, default=0,
                         help="seed of the server's random targets and durations")
@@ -75,12 +81,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--lockstep', action='store_true',
                         help='run the loop in one process in simulated time: deterministic for '
                         "a seed, independent of the machine's load")
-    parser.add_argument('--domain-id', type=int, default=None,
-                        help='ROS_DOMAIN_ID of the run (default: one derived from the pid)')
     parser.add_argument('--gif-cycles', type=int, default=3, help='cycles shown in the GIF')
     parser.add_argument('--fps', type=int, default=12, help='frames per second of the GIF')
-    parser.add_argument('--startup-timeout', type=float, default=30.0,
-                        help='seconds for the processes to come up and connect')
     parser.add_argument('--stall-timeout', type=float, default=15.0,
                         help='fail when no phase starts or ends for this long [s]')
     parser.add_argument('--no-pictures', action='store_true', help='skip the PNG and the GIF')
@@ -93,85 +95,34 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         'work on a busy machine; needs the permission to raise priority)')
 
 
-def parse_args(argv: Optional[Sequence[str]] = None) -> argparse.Namespace:
-    """Return the command-line options."""
-    parser = argparse.ArgumentParser(prog='motion-model demo',
-                                     description=(__doc__ or '').split('\n\n')[0],
-                                     formatter_class=argparse.ArgumentDefaultsHelpFormatter)
-    add_arguments(parser)
-    return _checked(parser, parser.parse_args(argv))
-
-
-def _checked(parser: argparse.ArgumentParser, args: argparse.Namespace) -> argparse.Namespace:
+def _check(parser: argparse.ArgumentParser, args: argparse.Namespace) -> None:
     if args.cycles < 1:
         parser.error('--cycles must be at least 1')
-    if args.bag is None:
-        args.bag = str(default_bag())
-    if args.task is None:
-        args.task = str(config_dir() / 'juggling_task.yaml')
-    return args
-
-
-def register_cli(subparsers: Any) -> argparse.ArgumentParser:
-    """Add the ``demo`` subcommand to the ``motion-model`` command.
-
-    Parameters
-    ----------
-    subparsers : argparse._SubParsersAction
-        From ``parser.add_subparsers()``.
-
-    Returns
-    -------
-    argparse.ArgumentParser
-        The subcommand's parser.
-    """
-    parser = subparsers.add_parser(
-        'demo', help='train from the bundled bag, then juggle in the simulated loop',
-        description=(__doc__ or '').split('\n\n')[0],
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
-    add_arguments(parser)
-    parser.set_defaults(func=lambda args: run(_checked(parser, args)))
-    return parser
 
 
 # -- 1. training -----------------------------------------------------------------------------
 def train(args: argparse.Namespace, out: pathlib.Path, report: bool = True
           ) -> Tuple[pathlib.Path, Dict[str, Any], Tuple[str, ...]]:
-    """Train from the bag; write the model (and the report); return them and the demos used.
+    """Train from the bag as `motion-model train` does; return the model file, demos, phases.
 
-    Without `report` no report is written: the fit takes seconds, the report's figures half
-    a minute on a busy machine (what `motion-model soak` skips).
+    Writes ``out/model.json`` and, with `report`, ``out/report``: the fit takes seconds, the
+    report's figures half a minute on a busy machine (what `motion-model soak` skips). The
+    demonstrations returned are the ones each phase was fitted on, per phase in task order.
     """
-    from motion_model.training.bag import BagError
-    from motion_model.core import ModelError
-    from motion_model.training.report import write_report
-    from motion_model.cli.train import summary_lines
-    from motion_model.training.pipeline import train_files, TrainingError
-
-    started = time.monotonic()
-    model_path = out / 'model.json'
     try:
-        # What `motion-model train BAG --task TASK -o out/model.json --report out/report` does.
-        result = train_files([args.bag], args.task, progress=False, ridge='auto')
-        result.task_model.save(model_path, include_training=True)
-        written = write_report(result, out / 'report') if report else None
-    except (BagError, TrainingError, ModelError, OSError) as error:
+        trained = train_task([args.bag], args.task, out / 'model.json',
+                             report=out / 'report' if report else None, progress=False)
+    except TRAINING_ERRORS as error:
         raise DemoError(f'training from {args.bag} failed: {error}') from None
-    for line in summary_lines(result):
+    for line in trained.summary_lines():
         print(line)
-    for line in written.summary if written is not None else ():
-        print(line)
-    print(f'trained {model_path}' + (f' and wrote the report {written.html}' if written else '')
-          + f' in {time.monotonic() - started:.1f} s')
-    demos = {name: [phase.demos[i] for i in phase.kept] for name, phase in result.phases.items()}
-    return model_path, demos, tuple(result.phases)
+    phases = trained.result.phases
+    demos = {name: [phase.demos[i] for i in phase.kept] for name, phase in phases.items()}
+    return trained.model_path, demos, tuple(phases)
 
 
 def demonstrations_from_bag(args: argparse.Namespace) -> Tuple[Dict[str, Any], Tuple[str, ...]]:
     """Segment the bag (no fit) for the pictures when a model file is given."""
-    from motion_model.core.segmentation import segment_recording, TaskSpec
-    from motion_model.training.pipeline import load_recordings
-
     spec = TaskSpec.load(args.task)
     demos: Dict[str, List[Any]] = {p.name: [] for p in spec.phases}
     for rec in load_recordings([args.bag], pose_topic=spec.pose_topic,
@@ -187,7 +138,7 @@ def demonstrations_from_bag(args: argparse.Namespace) -> Tuple[Dict[str, Any], T
 def start_child(name: str, domain: int, log_dir: pathlib.Path, params: Dict[str, Any],
                 nice: int = 0) -> NodeProcess:
     """Start node executable `name` with the package's YAML and `params` on `domain`."""
-    config = config_dir() / f'{name}.yaml'
+    config = loop_config.config_dir() / f'{name}.yaml'
     if not config.exists():
         raise DemoError(f'{config} not found: run `make env` first')
     try:
@@ -236,46 +187,7 @@ def check_children(children: Sequence[NodeProcess]) -> None:
 
 
 # -- 3. the run ------------------------------------------------------------------------------
-class Monitor:
-    """The demo's own node, in a context of its own, recording the run (:class:`Recorder`)."""
-
-    def __init__(self, domain: int, mode: str) -> None:
-        import rclpy
-
-        from motion_model.demo.monitor import Recorder
-        from motion_model.nodes._common import default_executor
-
-        self.context = rclpy.Context()
-        rclpy.init(context=self.context, domain_id=domain)
-        self.node = rclpy.create_node('juggling_demo_monitor', context=self.context)
-        # The nodes' executor (rclpy's EventsExecutor where it exists): the monitor takes some
-        # 700 messages a second, and the SingleThreadedExecutor rebuilt its wait set for each,
-        # most of the monitor's CPU time.  The monitor has no coroutine callbacks (the reason
-        # the trajectory_server does not use it).
-        self.executor = default_executor(self.context)
-        self.executor.add_node(self.node)
-        self.recorder = Recorder(self.node, mode)
-
-    def spin(self, seconds: float = 0.05) -> None:
-        """Handle what arrives during ``seconds``.
-
-        All of it, not one callback: the caller's checks (the children alive, the cycles
-        finished) then run 20 times a second instead of once per message.
-        """
-        end = time.monotonic() + seconds
-        remaining = seconds
-        while remaining > 0.0:
-            self.executor.spin_once(timeout_sec=remaining)
-            remaining = end - time.monotonic()
-
-    def close(self) -> None:
-        """Destroy the node and shut the context down."""
-        self.executor.shutdown()
-        self.node.destroy_node()
-        self.context.try_shutdown()
-
-
-def _wait(monitor: Monitor, children: Sequence[NodeProcess], predicate: Any, timeout: float,
+def _wait(monitor: Any, children: Sequence[NodeProcess], predicate: Any, timeout: float,
           what: str) -> None:
     end = time.monotonic() + timeout
     while not predicate():
@@ -285,21 +197,19 @@ def _wait(monitor: Monitor, children: Sequence[NodeProcess], predicate: Any, tim
         monitor.spin()
 
 
-def _print_cycles(recorder: Any, args: argparse.Namespace, phase_order: Tuple[str, ...],
-                  templates: Dict[str, Any], printed: int) -> int:
+def _print_cycles(recorder: Recorder, args: argparse.Namespace, phase_order: Tuple[str, ...],
+                  templates: Dict[str, ShapeTemplate], printed: int) -> int:
     """Print the line of every cycle finished since `printed`; return the new count."""
-    from motion_model.sim import analysis
-
     starts = [t for t, p, k, _ in recorder.phases if p == phase_order[0] and k == 'start']
     ends = sum(1 for _, p, k, _ in recorder.phases if p == phase_order[-1] and k == 'end')
     while printed < min(ends, len(starts)):
         # Only the finished cycle's window: the monitor must stay quick to keep up.
         window = recorder.log(since=starts[printed])
-        metrics = analysis.cycle_metrics(window, phase_order[0], templates)
+        metrics = cycle_metrics(window, phase_order[0], templates)
         printed += 1
         if metrics:
-            print(analysis.cycle_line(dataclasses.replace(metrics[0], index=printed),
-                                      args.cycles, phase_order), flush=True)
+            print(cycle_line(dataclasses.replace(metrics[0], index=printed), args.cycles,
+                             phase_order), flush=True)
     return printed
 
 
@@ -307,11 +217,14 @@ def _run_lockstep(args: argparse.Namespace, overrides: Dict[str, Dict[str, Any]]
                   domain: int, phase_order: Tuple[str, ...],
                   templates: Dict[str, Any]) -> Tuple[Any, Any, float, Dict[str, Any], int]:
     """Juggle in lockstep in this process; return log, result, run time, cpu, lines printed."""
+    # Imported here, not above: the command imports this module, and fit, generate, inspect,
+    # train and --help need no ROS runtime (rclpy, its DDS libraries, the messages and the
+    # nodes: 0.25 s of --help's 3 s on a busy 2-core EPYC).
     from motion_model.demo.lockstep import LockstepError, LockstepLoop
 
     t0 = time.monotonic()
     cpu0 = cpu_seconds(os.getpid())
-    loop = LockstepLoop(config_dir(), overrides, domain, mode=args.mode)
+    loop = LockstepLoop(loop_config.config_dir(), overrides, domain, mode=args.mode)
     # A signal only sets a flag while rclpy runs the callbacks; the loop checks it per step.
     INTERRUPT.deferred = True
     try:
@@ -360,6 +273,9 @@ def _run_processes(args: argparse.Namespace, overrides: Dict[str, Dict[str, Any]
                    templates: Dict[str, Any], children: List[NodeProcess]
                    ) -> Tuple[Any, Any, float, Dict[str, Any], int]:
     """Juggle with the nodes as processes; return log, result, run time, cpu, lines printed."""
+    # Imported here, not above: as the lockstep loop, in _run_lockstep.
+    from motion_model.demo.monitor import Monitor
+
     t0 = time.monotonic()
     for node in ('juggling_world', 'arm_sim', 'trajectory_server'):
         children.append(start_child(node, domain, log_dir, overrides[node], args.nice))
@@ -432,21 +348,16 @@ def run_loop(args: argparse.Namespace, out: pathlib.Path, model_path: pathlib.Pa
              demos: Dict[str, Any], phase_order: Tuple[str, ...],
              children: List[NodeProcess], started: float) -> int:
     """Juggle (processes or lockstep), print and draw what happened; return the exit code."""
-    from motion_model.core.segmentation import TaskSpec
-    from motion_model.demo import pictures
-    from motion_model.demo.monitor import with_joints_from_hand
-    from motion_model.sim import analysis
-
-    domain = args.domain_id if args.domain_id is not None else 1 + (os.getpid() * 7) % 200
+    domain = args.domain_id
     spec = TaskSpec.load(args.task)
     templates = {}
     for name, phase_demos in demos.items():
         if phase_demos:
-            # Cut as the robot's phase is cut (see sim.analysis: one shape distance for both).
-            templates[name] = analysis.ShapeTemplate.from_demonstrations(
+            # Cut as the robot's phase is cut (see demo.shape: one shape distance for both).
+            templates[name] = ShapeTemplate.from_demonstrations(
                 name, phase_demos, end_radius=_end_radius(spec, name))
-    link_lengths, elbow = arm_geometry()
-    overrides = loop_overrides(model_path, args.seed, args.task)
+    link_lengths, elbow = loop_config.arm_geometry()
+    overrides = loop_config.loop_overrides(model_path, args.seed, args.task)
     overrides['trajectory_server']['output_mode'] = args.mode
     overrides['arm_sim']['input_mode'] = args.mode
     for node, name, value in args.set:
@@ -461,11 +372,11 @@ def run_loop(args: argparse.Namespace, out: pathlib.Path, model_path: pathlib.Pa
         log, result, run_time, cpu, printed = _run_processes(
             args, overrides, domain, out / 'logs', phase_order, templates, children)
     INTERRUPT.check()
-    analysis.save_log(out / 'demo_log.json', log)
-    metrics = analysis.cycle_metrics(log, phase_order[0], templates)
+    save_log(out / 'demo_log.json', log)
+    metrics = cycle_metrics(log, phase_order[0], templates)
     for m in metrics[printed:]:
-        print(analysis.cycle_line(m, args.cycles, phase_order))
-    summary = analysis.summarize(log, metrics, args.cycles, replans=int(result.replans))
+        print(cycle_line(m, args.cycles, phase_order))
+    summary = summarize(log, metrics, args.cycles, replans=int(result.replans))
     t_pictures = time.monotonic()
     if not args.no_pictures and metrics:
         png = out / 'demo_trajectories.png'
@@ -475,7 +386,8 @@ def run_loop(args: argparse.Namespace, out: pathlib.Path, model_path: pathlib.Pa
             f'{summary.shape_distance * 1e3:.1f} mm'))
         shown = metrics[:max(1, args.gif_cycles)]
         gif = out / 'demo_juggling.gif'
-        frames = pictures.animate_run(gif, with_joints_from_hand(log, link_lengths, elbow),
+        frames = pictures.animate_run(gif, pictures.with_joints_from_hand(log, link_lengths,
+                                                                          elbow),
                                       link_lengths, shown[0].start, shown[-1].end,
                                       fps=args.fps, phase_order=phase_order)
         print(f'wrote {png} and {gif} ({frames} frames, {gif.stat().st_size / 1e3:.0f} kB) in '
@@ -483,7 +395,7 @@ def run_loop(args: argparse.Namespace, out: pathlib.Path, model_path: pathlib.Pa
     for line in _targets(spec, model_path, demos, templates, metrics, summary, args.cycles):
         print(line)
     # In trajectory mode the desired path is a plan, not a stream: only the hand's gaps count.
-    gaps = analysis.longest_gaps(log, ('setpoint', 'ee') if args.mode == 'stream' else ('ee',))
+    gaps = longest_gaps(log, ('setpoint', 'ee') if args.mode == 'stream' else ('ee',))
     print('longest gap between samples: ' + ', '.join(
         f'{name} {gap * 1e3:.0f} ms' for name, gap in gaps.items()))
     if cpu and all(v is not None for v in cpu.values()):
@@ -493,27 +405,23 @@ def run_loop(args: argparse.Namespace, out: pathlib.Path, model_path: pathlib.Pa
     status = 'success' if result.success else 'FAILED'
     print(f'server: {status}: {result.message}; {result.cycles_completed} cycles completed; '
           f'run {run_time:.1f} s, total {time.monotonic() - started:.1f} s')
-    print(analysis.summary_line(summary))
+    print(summary_line(summary))
     if not result.success:
         print(f'demo: the server did not complete the run: {result.message}', file=sys.stderr)
         return 1
     return 0
 
 
-def _end_radius(spec: Any, phase: str) -> Optional[float]:
+def _end_radius(spec: TaskSpec, phase: str) -> Optional[float]:
     """Return the radius [m] of a phase's position_reached end criterion (None without one)."""
     reached = spec.phase(phase).criteria('position_reached')
     return float(reached[0].radius) if reached else None
 
 
-def _targets(spec: Any, model_path: pathlib.Path, demos: Dict[str, Any],
-             templates: Dict[str, Any], metrics: Sequence[Any], summary: Any,
+def _targets(spec: TaskSpec, model_path: pathlib.Path, demos: Dict[str, Any],
+             templates: Dict[str, ShapeTemplate], metrics: Sequence[Any], summary: Any,
              cycles: int) -> List[str]:
     """Return the lines of the quality targets (release speed, catch x, shape distance)."""
-    from motion_model.core import ModelError, TaskModel
-    from motion_model.core.execution import ExecutionError, TaskExecutor
-    from motion_model.sim import analysis
-
     toss = spec.phases[0].name
     catch = next((p.name for p in spec.phases for c in p.criteria('event')
                   if c.name == 'catch'), None)
@@ -526,15 +434,9 @@ def _targets(spec: Any, model_path: pathlib.Path, demos: Dict[str, Any],
         return ['targets: not measured: no catch demonstrations (a phase ending on the '
                 "world's catch event)"]
     own = [d for template in templates.values() for d in template.own_distances]
-    checks = analysis.quality_targets(
-        metrics, cycles, planned, analysis.demonstrated_catch_range(demos[catch]),
-        summary.shape_distance, sum(own) / len(own) if own else float('nan'))
-    return [check.line() for check in checks]
-
-
-def main(argv: Optional[Sequence[str]] = None) -> int:
-    """Run the demo with the command-line options `argv`; return the exit code."""
-    return run(parse_args(argv))
+    return target_lines(quality_targets(
+        metrics, cycles, planned, demonstrated_catch_range(demos[catch]),
+        summary.shape_distance, sum(own) / len(own) if own else float('nan')))
 
 
 def run(args: argparse.Namespace) -> int:
@@ -566,5 +468,10 @@ def run(args: argparse.Namespace) -> int:
             child.stop()
 
 
+#: ``motion-model demo``: ``COMMAND.register(subparsers)``, ``COMMAND.main(argv)``.
+COMMAND = loop_config.LoopCommand(
+    'demo', 'train from the bundled bag, then juggle in the simulated loop', __doc__ or '',
+    add_arguments, _check, run, startup_timeout_s=30.0)
+
 if __name__ == '__main__':
-    sys.exit(main())
+    sys.exit(COMMAND.main())

@@ -12,7 +12,9 @@ import pathlib
 from motion_model.core import TaskModel
 from motion_model.demo.lockstep import LockstepLoop
 from motion_model.demo.loop_config import loop_overrides
-from motion_model.sim import analysis
+from motion_model.demo.metrics import cycle_metrics, summarize
+from motion_model.demo.report_text import summary_line
+from motion_model.demo.shape import ShapeTemplate
 import numpy as np
 import pytest
 from ros_harness import config_file
@@ -62,11 +64,11 @@ def _check_targets(trained, model_path, log):
 
     spec = TaskSpec.load(config_file('juggling_task.yaml'))
     demos = {name: [phase.demos[i] for i in phase.kept] for name, phase in trained.phases.items()}
-    templates = {name: analysis.ShapeTemplate.from_demonstrations(
+    templates = {name: ShapeTemplate.from_demonstrations(
         name, d, end_radius=_end_radius(spec, name)) for name, d in demos.items()}
     assert templates['down'].end_radius == 0.01 and templates['toss'].end_radius is None
-    metrics = analysis.cycle_metrics(log, 'toss', templates)
-    summary = analysis.summarize(log, metrics, CYCLES)
+    metrics = cycle_metrics(log, 'toss', templates)
+    summary = summarize(log, metrics, CYCLES)
     release, catch, shape = _targets(spec, model_path, demos, templates, metrics, summary, CYCLES)
     speeds = [np.linalg.norm(e.velocity) for e in log.events if e.name == 'toss']
     # The model file's record of what the executor imposes on the toss (x and z).
@@ -94,8 +96,8 @@ def test_a_seeded_lockstep_run_is_exact_and_repeats(trained, model_path, domain_
     summaries = []
     for result, log in runs:
         assert result.success and result.cycles_completed == CYCLES, result.message
-        metrics = analysis.cycle_metrics(log, first, {})
-        summary = analysis.summarize(log, metrics, CYCLES, replans=int(result.replans))
+        metrics = cycle_metrics(log, first, {})
+        summary = summarize(log, metrics, CYCLES, replans=int(result.replans))
         names = [e.name for e in log.events]
         # Counted from the world's own events: one toss and one catch per cycle, no drop.
         assert names == ['toss', 'catch'] * CYCLES
@@ -105,7 +107,7 @@ def test_a_seeded_lockstep_run_is_exact_and_repeats(trained, model_path, domain_
         assert len(starts) == 4 * CYCLES and starts[0] == first
         # The arm follows the plan to a few millimetres when nothing stalls.
         assert summary.tracking_rms < 0.01
-        summaries.append(analysis.summary_line(summary))
+        summaries.append(summary_line(summary))
     # Same seed, same run: the summary and every sample, stamp and event.
     assert summaries[0] == summaries[1]
     (_, a), (_, b) = runs
