@@ -1,7 +1,8 @@
 """The `motion-model` command line: :mod:`.commands` (the parser; fit, generate, inspect), more.
 
-Subcommands that need more than the core (:mod:`.train`) are registered from
-:data:`.commands.EXTENSION_MODULES`.
+:mod:`.train` is the train subcommand, :mod:`.arguments` the argument types they share; the
+demo's and the soak's subcommands live with them (:mod:`motion_model.demo.run`,
+:mod:`motion_model.testing.soak.run`).
 """
 
 from motion_model.cli.commands import main

@@ -1,16 +1,15 @@
-"""The ``motion-model`` command: fit a phase model from CSV files, generate, inspect.
+"""The ``motion-model`` command: its parser, and the subcommands fit, generate and inspect.
 
-Subcommands are registered as ``(name, register)`` pairs; ``register(subparsers)`` adds its
-parser and sets ``func`` (``func(args) -> int``) as the parser default.  Another module adds a
-subcommand either with :func:`register_subcommand` before :func:`main` runs, or by being listed in
-:data:`EXTENSION_MODULES` and defining ``register_cli(subparsers)``.  User errors (a bad file, a
-bad option) print one line ``motion-model <command>: error: ...`` and exit with status 1; no
-traceback.
+Every subcommand is one ``(name, register)`` pair of :data:`SUBCOMMANDS`, imported plainly:
+``register(subparsers)`` adds its parser and sets ``func`` (``func(args) -> int``) as the parser
+default. fit, generate and inspect (CSV demonstrations and model files) are here; train is
+:mod:`motion_model.cli.train`, demo :mod:`motion_model.demo.run`, soak
+:mod:`motion_model.testing.soak.run`. User errors (a bad file, a bad option) print one line
+``motion-model <command>: error: ...`` and exit with status 1; no traceback.
 """
 
 import argparse
 import csv
-import importlib
 import io
 import json
 import pathlib
@@ -18,29 +17,29 @@ import sys
 from typing import Any, Callable, Optional, Sequence, TextIO
 
 from motion_model import __version__
+from motion_model.cli import train
+from motion_model.cli.arguments import ridge_argument
 from motion_model.core import ModelError, PhaseModel, TaskModel, Trajectory
 from motion_model.core.regression import RIDGE_METHODS
+from motion_model.demo import run as demo
+from motion_model.testing.soak import run as soak
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ['main', 'build_parser', 'register_subcommand', 'SUBCOMMANDS', 'EXTENSION_MODULES',
-           'USER_ERRORS', 'CliError', 'read_demonstration_csv', 'read_conditions_csv']
+__all__ = ['main', 'build_parser', 'SUBCOMMANDS', 'USER_ERRORS', 'CliError',
+           'read_demonstration_csv', 'read_conditions_csv']
 
 FloatArray = NDArray[np.float64]
 #: ``register(subparsers)``: add one subcommand's parser and set its ``func`` default.
-Register = Callable[[Any], None]
+Register = Callable[[Any], object]
 
 
 class CliError(Exception):
     """A user error of the command line (bad option, unreadable input): printed, exit 1."""
 
 
-#: Exception types printed as one-line errors instead of a traceback; extensions may append.
-USER_ERRORS: list[type[BaseException]] = [CliError, ModelError, OSError]
-
-#: Modules that may add subcommands through ``register_cli(subparsers)`` (skipped if absent).
-EXTENSION_MODULES: list[str] = [
-    'motion_model.cli.train', 'motion_model.demo.run', 'motion_model.demo.soak']
+#: Exception types printed as one-line errors instead of a traceback.
+USER_ERRORS = (CliError, ModelError, OSError)
 
 
 # -- CSV input ------------------------------------------------------------------------------
@@ -148,18 +147,6 @@ def _harmonics(text: str) -> Any:
         return int(text)
     except ValueError:
         raise argparse.ArgumentTypeError(f"expected an integer or 'auto', got {text!r}") from None
-
-
-def ridge_argument(text: str) -> Any:
-    """Parse a ridge option: 'auto', a method name or a number (argparse type, also ``train``)."""
-    if text == 'auto' or text in RIDGE_METHODS:
-        return text
-    try:
-        return float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(
-            f"expected a number, 'auto' or one of {', '.join(RIDGE_METHODS)}; got {text!r}"
-        ) from None
 
 
 def _run_fit(args: argparse.Namespace) -> int:
@@ -405,7 +392,10 @@ def _run_inspect(args: argparse.Namespace) -> int:
     print(_summary(task, phases))
     if args.summary:
         return 0
+    # Imported here: statsmodels, under the statistics, takes longer to import than the rest of
+    # the command together (1.9 s against 2.3 s for the core, on a busy 2-core EPYC).
     from motion_model.core import statistics
+
     reports = []
     for name in phases:
         m = task[name]
@@ -444,53 +434,14 @@ SUBCOMMANDS: list[tuple[str, Register]] = [
     ('fit', _register_fit),
     ('generate', _register_generate),
     ('inspect', _register_inspect),
+    ('train', train.register_cli),
+    ('demo', demo.COMMAND.register),
+    ('soak', soak.COMMAND.register),
 ]
 
 
-def register_subcommand(name: str, register: Register) -> None:
-    """Add a subcommand: ``register(subparsers)`` adds a parser and sets its ``func``.
-
-    Parameters
-    ----------
-    name : str
-        The subcommand's name (unique).
-    register : callable
-        ``register(subparsers)`` as for the built-in subcommands.
-    """
-    if any(n == name for n, _ in SUBCOMMANDS):
-        raise ValueError(f"subcommand '{name}' is already registered")
-    SUBCOMMANDS.append((name, register))
-
-
-def _warn_extension(module_name: str, exc: BaseException) -> None:
-    # A broken extension must not take fit, generate and inspect down with it.
-    print(f"motion-model: warning: subcommands of '{module_name}' are unavailable: {exc}",
-          file=sys.stderr)
-
-
-def _add_extensions(subparsers: Any) -> None:
-    for module_name in EXTENSION_MODULES:
-        try:
-            module = importlib.import_module(module_name)
-        except ModuleNotFoundError as exc:
-            # An absent extension is simply not there; anything else is worth a warning.
-            if exc.name is None or not module_name.startswith(exc.name):
-                _warn_extension(module_name, exc)
-            continue
-        except ImportError as exc:
-            _warn_extension(module_name, exc)
-            continue
-        register = getattr(module, 'register_cli', None)
-        if register is None:
-            continue
-        try:
-            register(subparsers)
-        except ImportError as exc:
-            _warn_extension(module_name, exc)
-
-
 def build_parser() -> argparse.ArgumentParser:
-    """Build the argument parser with every registered subcommand.
+    """Build the argument parser with every subcommand of :data:`SUBCOMMANDS`.
 
     Returns
     -------
@@ -505,7 +456,6 @@ def build_parser() -> argparse.ArgumentParser:
     subparsers.required = True
     for _, register in SUBCOMMANDS:
         register(subparsers)
-    _add_extensions(subparsers)
     return parser
 
 
@@ -528,6 +478,6 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         return int(args.func(args))
     except KeyboardInterrupt:
         return 130
-    except tuple(USER_ERRORS) as exc:
+    except USER_ERRORS as exc:
         print(f'motion-model {args.command}: error: {exc}', file=sys.stderr)
         return 1

@@ -1,23 +1,16 @@
-"""The motion-model command: fit, generate and inspect on CSV files, and its error handling."""
+"""The motion-model command: fit, generate and inspect on CSV files, errors, its subcommands."""
 
 import csv
 import io
 import json
 import subprocess
 import sys
-import types
 
 from motion_model.cli import commands as cli
 from motion_model.core import basis_derivative, TaskModel
 import numpy as np
 from numpy.testing import assert_allclose
 import pytest
-
-
-@pytest.fixture(autouse=True)
-def no_extensions(monkeypatch):
-    """Test the built-in subcommands alone; other modules' subcommands have their own tests."""
-    monkeypatch.setattr(cli, 'EXTENSION_MODULES', [])
 
 
 def write_demos(directory, n=10, seed=0):
@@ -155,41 +148,36 @@ def test_help_on_every_subcommand(command, capsys):
     assert 'usage: motion-model' in capsys.readouterr().out
 
 
-def test_registered_subcommand_is_available(capsys, monkeypatch):
-    monkeypatch.setattr(cli, 'SUBCOMMANDS', list(cli.SUBCOMMANDS))
-
-    def register(subparsers):
-        p = subparsers.add_parser('hello', help='say hello')
-        p.set_defaults(func=lambda args: print('hello') or 0)
-
-    cli.register_subcommand('hello', register)
-    assert cli.main(['hello']) == 0
-    assert capsys.readouterr().out == 'hello\n'
-    with pytest.raises(ValueError, match='already registered'):
-        cli.register_subcommand('fit', register)
+def test_every_subcommand_is_a_plain_import_in_the_help_order(capsys):
+    assert [name for name, _ in cli.SUBCOMMANDS] == ['fit', 'generate', 'inspect', 'train',
+                                                     'demo', 'soak']
+    with pytest.raises(SystemExit):
+        cli.main(['--help'])
+    listed = [line.split()[0] for line in capsys.readouterr().out.splitlines()
+              if line.startswith('    ') and not line.startswith('     ')]
+    assert listed == ['fit', 'generate', 'inspect', 'train', 'demo', 'soak']
 
 
-def test_extension_modules_add_subcommands_and_a_broken_one_only_warns(monkeypatch, capsys):
-    good = types.ModuleType('fake_extension')
+def _loaded(statements, prefixes):
+    """Return the modules under `prefixes` a fresh interpreter has after `statements`."""
+    code = (f'import sys\n{statements}\n'
+            f'print(sorted(m for m in sys.modules if m.startswith({tuple(prefixes)!r})))\n')
+    result = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True,
+                            timeout=120)
+    assert result.returncode == 0, result.stderr
+    return result.stdout.strip()
 
-    def register_cli(subparsers):
-        subparsers.add_parser('train', help='x').set_defaults(func=lambda args: 0)
 
-    good.register_cli = register_cli
-    broken = types.ModuleType('broken_extension')
+def test_the_command_loads_no_ros_runtime_and_nothing_imports_it_back():
+    """--help (and fit, generate, inspect, train) need neither rclpy nor matplotlib.
 
-    def register_broken(subparsers):
-        raise ImportError('No module named missing_dependency')
-
-    broken.register_cli = register_broken
-    monkeypatch.setitem(sys.modules, 'fake_extension', good)
-    monkeypatch.setitem(sys.modules, 'broken_extension', broken)
-    monkeypatch.setattr(cli, 'EXTENSION_MODULES',
-                        ['fake_extension', 'broken_extension', 'absent_extension'])
-    assert cli.main(['train']) == 0
-    err = capsys.readouterr().err
-    assert "subcommands of 'broken_extension' are unavailable" in err
-    assert 'absent_extension' not in err
+    And the demo, the soak and the training import no part of the command line: it sits above
+    them, not in a circle with them.
+    """
+    assert _loaded('import motion_model.cli.commands as cli\ncli.build_parser()',
+                   ('rclpy', 'matplotlib')) == '[]'
+    assert _loaded('import motion_model.demo.run, motion_model.testing.soak.run, '
+                   'motion_model.training.train_task', ('motion_model.cli',)) == '[]'
 
 
 def test_console_entry_point_runs_as_a_process(model_file):
