@@ -15,13 +15,13 @@ Use::
 from __future__ import annotations
 
 from collections.abc import Callable, Iterator, Sequence
-import itertools
 import os
 import pathlib
 import signal
 import time
 from typing import Any
 
+from motion_model.demo.domain_ids import claim_domain_id
 from motion_model.demo.processes import executable, NodeProcess, ros_env
 import pytest
 
@@ -29,13 +29,10 @@ __all__ = ['RosProcess', 'executable', 'ros_env', 'config_file', 'TopicCollector
            'spin_for', 'wait_for', 'call_service', 'assert_held', 'signal_and_settle', 'domain_id',
            'ros_node']
 
-_counter = itertools.count()
-
 
 def _unique_domain_id() -> int:
-    # Several pytest runs may share this machine: mix the pid in, stay inside 1..200 (Fast DDS
-    # derives its ports from the domain id; ids above 232 are invalid).
-    return 1 + (os.getpid() * 37 + next(_counter) * 11) % 200
+    """Return a ROS_DOMAIN_ID that this process holds until it exits (outside a fixture)."""
+    return claim_domain_id(keep=True).domain
 
 
 def config_file(name: str) -> str:
@@ -160,9 +157,14 @@ def assert_held(final: Any, hold: Any, phase_end: Any) -> None:
 
 
 @pytest.fixture
-def domain_id() -> int:
-    """Return a ROS_DOMAIN_ID of this test's own."""
-    return _unique_domain_id()
+def domain_id() -> Iterator[int]:
+    """Yield a ROS_DOMAIN_ID of this test's own, which no other run on the machine holds.
+
+    Claimed through a lock file (:mod:`motion_model.demo.domain_ids`, as the demo claims its
+    own) and given back after the test.
+    """
+    with claim_domain_id() as lease:
+        yield lease.domain
 
 
 @pytest.fixture

@@ -215,8 +215,7 @@ def parse_args(argv: Optional[Sequence[str]]) -> argparse.Namespace:
 
 def main(argv: Optional[Sequence[str]] = None) -> int:
     """Console script ``juggling_sim``: a lockstep run with a model; print its summary."""
-    import os
-
+    from motion_model.demo.domain_ids import claim_domain_id, DomainIdError
     from motion_model.demo.loop_config import config_dir, loop_overrides
     from motion_model.sim import analysis
 
@@ -225,7 +224,12 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     overrides['trajectory_server']['output_mode'] = args.mode
     overrides['arm_sim']['input_mode'] = args.mode
     started = time.monotonic()
-    loop = LockstepLoop(config_dir(), overrides, 1 + (os.getpid() * 13) % 200, args.mode)
+    try:
+        domain = claim_domain_id(keep=True).domain
+    except DomainIdError as error:
+        print(f'juggling_sim: FAILED: {error}', file=sys.stderr)
+        return 1
+    loop = LockstepLoop(config_dir(), overrides, domain, args.mode)
     try:
         result = loop.execute(args.cycles)
         log = loop.recorder.log()

@@ -31,6 +31,7 @@ import sys
 import time
 from typing import Any, Dict, List, Optional, Sequence, Tuple
 
+from motion_model.demo.domain_ids import claim_domain_id, DomainIdError
 from motion_model.demo.loop_config import arm_geometry, config_dir, default_bag, loop_overrides
 from motion_model.demo.processes import cpu_seconds, NodeProcess
 
@@ -76,7 +77,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help='run the loop in one process in simulated time: deterministic for '
                         "a seed, independent of the machine's load")
     parser.add_argument('--domain-id', type=int, default=None,
-                        help='ROS_DOMAIN_ID of the run (default: one derived from the pid)')
+                        help='ROS_DOMAIN_ID of the run (default: a free one no other run holds)')
     parser.add_argument('--gif-cycles', type=int, default=3, help='cycles shown in the GIF')
     parser.add_argument('--fps', type=int, default=12, help='frames per second of the GIF')
     parser.add_argument('--startup-timeout', type=float, default=30.0,
@@ -437,7 +438,7 @@ def run_loop(args: argparse.Namespace, out: pathlib.Path, model_path: pathlib.Pa
     from motion_model.demo.monitor import with_joints_from_hand
     from motion_model.sim import analysis
 
-    domain = args.domain_id if args.domain_id is not None else 1 + (os.getpid() * 7) % 200
+    domain = args.domain_id if args.domain_id is not None else claim_domain_id(keep=True).domain
     spec = TaskSpec.load(args.task)
     templates = {}
     for name, phase_demos in demos.items():
@@ -555,7 +556,7 @@ def run(args: argparse.Namespace) -> int:
             model_path = pathlib.Path(args.model)
             demos, phase_order = demonstrations_from_bag(args)
         return run_loop(args, out, model_path, demos, phase_order, children, started)
-    except DemoError as error:
+    except (DemoError, DomainIdError) as error:
         print(f'demo: FAILED: {error}', file=sys.stderr)
         return 1
     except KeyboardInterrupt:

@@ -52,6 +52,7 @@ from typing import Any, Dict, List, Optional, Sequence, Tuple
 
 from motion_model.demo import loop_config
 from motion_model.demo import run as demo
+from motion_model.demo.domain_ids import claim_domain_id, DomainIdError
 from motion_model.demo.processes import executable, NodeProcess
 import numpy as np
 
@@ -1097,7 +1098,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help='mean seconds between faults (shorter when needed to fit every '
                         'kind once)')
     parser.add_argument('--domain-id', type=int, default=None,
-                        help='ROS_DOMAIN_ID of the run (default: one derived from the pid)')
+                        help='ROS_DOMAIN_ID of the run (default: a free one no other run holds)')
     parser.add_argument('--startup-timeout', type=float, default=60.0,
                         help='seconds for the processes to come up and connect')
 
@@ -1139,8 +1140,9 @@ def run(args: argparse.Namespace) -> int:
     report_path = pathlib.Path(args.report) if args.report else out / 'soak_report.json'
     signal.signal(signal.SIGINT, demo.INTERRUPT.handle)
     signal.signal(signal.SIGTERM, demo.INTERRUPT.handle)
-    domain = args.domain_id if args.domain_id is not None else 1 + (os.getpid() * 13) % 200
     try:
+        domain = args.domain_id if args.domain_id is not None \
+            else claim_domain_id(keep=True).domain
         schedule(np.random.default_rng(0), args.minutes * 60.0, args.warmup, args.tail,
                  args.fault_interval)   # too short a run fails here, before anything starts
         if args.model is None:
@@ -1148,7 +1150,7 @@ def run(args: argparse.Namespace) -> int:
         else:
             model_path = pathlib.Path(args.model)
         report = Soak(args, out, model_path, domain).run()
-    except (SoakError, demo.DemoError) as error:
+    except (SoakError, demo.DemoError, DomainIdError) as error:
         print(f'soak: FAILED: {error}', file=sys.stderr)
         return 1
     except KeyboardInterrupt:
