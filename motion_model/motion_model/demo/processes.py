@@ -117,6 +117,10 @@ class NodeProcess:
         Extra environment variables.
     nice : int, optional
         Niceness of the process (negative needs the permission to raise priority).
+    prefix : sequence of str, optional
+        A command to run the node under, e.g. ``['ip', 'netns', 'exec', 'robot']`` (a network
+        namespace). It must exec the node in its own process, as ``ip netns exec`` does, so
+        that the signals and the CPU time are the node's.
 
     Use it as a context manager (started on entry, stopped on exit) or call :meth:`start`.
     """
@@ -125,7 +129,7 @@ class NodeProcess:
                  params_file: Optional[str] = None, params: Optional[Dict[str, Any]] = None,
                  remaps: Optional[Dict[str, str]] = None, args: Sequence[str] = (),
                  command: Optional[Sequence[str]] = None, env: Optional[Dict[str, str]] = None,
-                 nice: int = 0) -> None:
+                 nice: int = 0, prefix: Sequence[str] = ()) -> None:
         if command is None:
             cmd = [executable(name), *args]
             ros_args: List[str] = []
@@ -140,7 +144,7 @@ class NodeProcess:
         else:
             cmd = list(command)
         self.name = name
-        self.cmd = cmd
+        self.cmd = [*prefix, *cmd]
         self.nice = nice
         self.log_path = pathlib.Path(log_dir) / f'{name}.log'
         self._env = ros_env(domain, **(env or {}))
