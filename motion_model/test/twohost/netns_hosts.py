@@ -75,8 +75,26 @@ def _alive(pid: int) -> bool:
     return state != 'Z'
 
 
+def _delete(name: str) -> None:
+    """Delete namespace `name` and end what still runs in it (this helper's nodes only)."""
+    pids = subprocess.run(['ip', 'netns', 'pids', name], capture_output=True, text=True,
+                          timeout=20).stdout.split()
+    for pid in pids:
+        try:
+            os.kill(int(pid), signal.SIGKILL)
+        except (ProcessLookupError, ValueError):
+            pass
+    deadline = time.monotonic() + 5.0
+    while pids and time.monotonic() < deadline and any(_alive(int(p)) for p in pids):
+        time.sleep(0.05)
+    subprocess.run(['ip', 'netns', 'delete', name], capture_output=True, timeout=20)
+
+
 def _delete_stale() -> None:
-    """Delete the namespaces of runs whose process is gone (a run killed before its cleanup)."""
+    """Delete the namespaces of runs whose process is gone (a run killed before its cleanup).
+
+    Their nodes, in sessions of their own, may have outlived it: they go too.
+    """
     try:
         names = [line.split()[0] for line in _ip('netns', 'list').splitlines() if line.strip()]
     except NetnsError:
@@ -84,7 +102,7 @@ def _delete_stale() -> None:
     for name in names:
         match = _NAME.match(name)
         if match and not _alive(int(match.group(1))):
-            subprocess.run(['ip', 'netns', 'delete', name], capture_output=True, timeout=20)
+            _delete(name)
 
 
 class TwoHosts:
@@ -230,16 +248,5 @@ class TwoHosts:
             if forwarder.stdout is not None:
                 forwarder.stdout.close()
         for name in reversed(self._made):
-            # Only this run's processes are in its namespaces: a node a failed test left.
-            pids = subprocess.run(['ip', 'netns', 'pids', name], capture_output=True,
-                                  text=True, timeout=20).stdout.split()
-            for pid in pids:
-                try:
-                    os.kill(int(pid), signal.SIGKILL)
-                except (ProcessLookupError, ValueError):
-                    pass
-            deadline = time.monotonic() + 5.0
-            while pids and time.monotonic() < deadline and any(_alive(int(p)) for p in pids):
-                time.sleep(0.05)
-            subprocess.run(['ip', 'netns', 'delete', name], capture_output=True, timeout=20)
+            _delete(name)   # and a node a failed test left running in it
         self._made.clear()

@@ -159,29 +159,54 @@ def run_loop(hosts, domain, log_dir, model_file):
 
 
 def _windows(phases, name):
-    """Return (start time, end time, start stamp) of each run of phase `name` (probe's clock)."""
+    """Return (start, end) of each run of phase `name`: the server's stamps [ns].
+
+    The stamps are the server's clock, as the DDS timestamps of what it writes are: a plan
+    written between a phase's start and end belongs to it, whichever message the probe got
+    first.
+    """
     windows, opened = [], None
-    for t, kind, phase, stamp in phases:
+    for _, kind, phase, stamp in phases:
         if phase != name:
             continue
         if kind == 'start':
-            opened = (t, stamp)
+            opened = stamp
         elif opened is not None:
-            windows.append((opened[0], t, opened[1]))
+            windows.append((opened, stamp))
             opened = None
     return windows
+
+
+def _replans(record, phases):
+    """Yield (phase, window index, cartesian record) of each replan sent in one of `phases`.
+
+    A phase's first plan is stamped at its start; a replan from its hand-off, later.
+    """
+    for phase in phases:
+        windows = _windows(record['phase'], phase)
+        for cart in record['cartesian']:
+            stamp, written = cart[1], cart[6]
+            window = next((i for i, (t0, t1) in enumerate(windows)
+                           if t0 <= written <= t1 and stamp != t0), None)
+            if window is not None:
+                yield phase, window, cart
+
+
+def _ends_at(target, cart):
+    """Whether the plan `cart` ends at `target`, in x and z (a replan ends at its target)."""
+    return abs(target[1] - cart[3]) < 1e-6 and abs(target[3] - cart[5]) < 1e-6
 
 
 def latencies(record):
     """Pair each corrected trajectory with the target that caused it; return the delays [s].
 
-    A corrected trajectory is a ``cartesian_trajectory`` the server sent while the world's
-    phase ran, other than the phase's first plan (stamped at the phase's start), ending where a
-    target of this cycle received before it lies (in x and z, to rounding: a replan ends at its
-    target). The first arrival of that target is the cause (the world republishes a target that
-    did not move). The ``joint_trajectory`` of the same stamp is what the arm executes. The
-    delays are differences of DDS timestamps: when the world wrote the target (sensing PC),
-    when DDS received it on the robot PC, and when the server wrote the joint trajectory.
+    A corrected trajectory is a ``cartesian_trajectory`` the server wrote while the world's
+    phase ran, other than the phase's first plan, ending at a target of this cycle that DDS
+    had received on the robot PC before it. The first arrival of that target is the cause (the
+    world republishes a target that did not move). The ``joint_trajectory`` of the same stamp
+    is what the arm executes. The delays are differences of DDS timestamps: when the world
+    wrote the target (sensing PC), when DDS received it on the robot PC, and when the server
+    wrote the joint trajectory.
 
     Returns
     -------
@@ -190,30 +215,37 @@ def latencies(record):
         target's crossing), ``server`` (its reception to the joint trajectory), arrays (k,)
         [s]; ``corrected``, how many corrected trajectories there were, paired or not.
     """
-    targets = record['target']
     written = {}
     for _, stamp, _, source, _ in record['joint']:
         written.setdefault(stamp, source)
-    total, link, server, corrected = [], [], [], 0
     windows = _windows(record['phase'], WORLD_PHASE)
-    for t, stamp, _, x, _, z, _, cart_received in record['cartesian']:
-        window = next((i for i, (t0, t1, s0) in enumerate(windows)
-                       if t0 <= t <= t1 + 0.05 and stamp != s0), None)
-        if window is None:
-            continue
+    total, link, server, corrected = [], [], [], 0
+    for _, window, cart in _replans(record, (WORLD_PHASE,)):
         corrected += 1
-        # This cycle's targets only: the previous catch's end is before the toss.
+        # This cycle's targets only: the previous catch ended before this toss.
         after = windows[window - 1][1] if window else -math.inf
-        cause = next((r for r in targets if after < r[0] and r[6] <= cart_received
-                      and abs(r[1] - x) < 1e-6 and abs(r[3] - z) < 1e-6), None)
-        if cause is None or stamp not in written:
+        cause = next((r for r in record['target']
+                      if after < r[6] <= cart[6] and _ends_at(r, cart)), None)
+        if cause is None or cart[1] not in written:
             continue
-        source, received = cause[5], cause[6]
-        total.append((written[stamp] - source) * 1e-9)
+        source, received, done = cause[5], cause[6], written[cart[1]]
+        total.append((done - source) * 1e-9)
         link.append((received - source) * 1e-9)
-        server.append((written[stamp] - received) * 1e-9)
+        server.append((done - received) * 1e-9)
     return {'total': np.array(total), 'link': np.array(link), 'server': np.array(server),
             'corrected': corrected}
+
+
+def retargeted_elsewhere(record):
+    """Return (phase, cycle) of each replan of another phase than the world's toward a target.
+
+    The world's targets are meant for the phase it times. One the server handles after the
+    catch event (its queue behind, on a loaded machine) replans the running phase, the return,
+    toward the catch point instead of home, and the next toss starts from there.
+    """
+    return [(phase, window + 1) for phase, window, cart in _replans(
+        record, ('toss', 'down', 'return'))
+        if any(_ends_at(r, cart) for r in record['target'])]
 
 
 def check_loop(robot, logs):
@@ -226,7 +258,10 @@ def check_loop(robot, logs):
     # The world (sensing PC) saw the arm (robot PC) toss and catch: ee_pose crossed the link,
     # and its events crossed back.
     assert names.count('toss') == CYCLES, timeline
-    assert names.count('catch') == CYCLES, f'{timeline}\n{logs}'
+    stale = retargeted_elsewhere(robot)
+    assert names.count('catch') == CYCLES, (
+        f'{timeline}; plans of other phases sent to a catch target (a stale target the server '
+        f'handled after the catch): {stale}\n{logs}')
     delays = latencies(robot)
     # The moving catch target replans the catch in every cycle, across the link.
     assert delays['total'].size >= CYCLES, (delays, outcome, logs)
@@ -236,6 +271,7 @@ def check_loop(robot, logs):
     run_s = robot['run_ended'] - robot['run_started']
     figures = {
         'catches': names.count('catch'), 'replans': outcome['replans'],
+        'retargeted_elsewhere': len(stale),
         'corrected': delays['corrected'], 'paired': int(delays['total'].size),
         'total_ms': _quantiles(delays['total']), 'link_ms': _quantiles(delays['link']),
         'server_ms': _quantiles(delays['server']),
@@ -276,9 +312,10 @@ def test_the_loop_juggles_across_a_veth_link(veth_hosts, domain_id, tmp_path, mo
     # DDS crossed the veth, not the loopback or shared memory: every hand pose the arm sent
     # went over it to the world (an RTPS packet of at least 100 bytes each).
     assert traffic[ROBOT]['tx_bytes'] > 100 * robot['ee_pose'] > 100 * 1000, traffic
-    # A quiet link: under a millisecond when the receiving thread gets a core at once, a few
-    # when the machine makes it wait (3.8 ms at a load average of 10).
-    assert np.median(delays['link']) < 0.02, figures
+    # A quiet link: under a millisecond when DDS's receiving thread gets a core at once, up to
+    # 13 ms at the median when the loaded machine makes it wait; 50 ms, as for the impaired
+    # link, would be a link's fault.
+    assert np.median(delays['link']) < 0.05, figures
     # The target reaches the arm's plan while the catch can still use it. The bound leaves
     # room for a loaded machine, where the server's queue, not the link, sets the delay
     # (30-110 ms at load averages of 4-10 on 2 cores; docs/two-hosts.md).
