@@ -23,6 +23,7 @@ from typing import Any, Callable, Dict, List, Mapping, Optional, Sequence
 
 from motion_model.core import TaskModel
 from motion_model.demo import loop_config
+from motion_model.demo.domain_ids import DomainIdError
 from motion_model.demo.metrics import cycle_metrics, summarize
 from motion_model.demo.monitor import Recorder
 from motion_model.demo.report_text import summary_line
@@ -217,8 +218,12 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     overrides['trajectory_server']['output_mode'] = args.mode
     overrides['arm_sim']['input_mode'] = args.mode
     started = time.monotonic()
-    loop = LockstepLoop(loop_config.config_dir(), overrides, loop_config.run_domain_id(),
-                        args.mode)
+    try:
+        domain = loop_config.run_domain_id()
+    except DomainIdError as error:
+        print(f'juggling_sim: FAILED: {error}', file=sys.stderr)
+        return 1
+    loop = LockstepLoop(loop_config.config_dir(), overrides, domain, args.mode)
     try:
         result = loop.execute(args.cycles)
         log = loop.recorder.log()

@@ -10,13 +10,14 @@ from __future__ import annotations
 
 import argparse
 from dataclasses import dataclass
-import os
 import pathlib
+import sys
 from typing import Any, Callable, Dict, Optional, Sequence, Tuple
 
 from ament_index_python.packages import get_package_share_directory
 from motion_model import robot
 from motion_model.core.segmentation import TaskSpec
+from motion_model.demo.domain_ids import claim_domain_id, DomainIdError
 import yaml
 
 __all__ = ['config_dir', 'default_bag', 'default_task', 'yaml_parameters', 'loop_overrides',
@@ -136,8 +137,16 @@ class LoopCommand:
     def _options(self, parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
         self.add_arguments(parser)
         add_loop_arguments(parser, self.startup_timeout_s)
-        parser.set_defaults(func=lambda args: self.run(self.checked(parser, args)))
+        parser.set_defaults(func=lambda args: self._run(parser, args))
         return parser
+
+    def _run(self, parser: argparse.ArgumentParser, args: argparse.Namespace) -> int:
+        try:
+            checked = self.checked(parser, args)
+        except DomainIdError as error:
+            print(f'{self.name}: FAILED: {error}', file=sys.stderr)
+            return 1
+        return self.run(checked)
 
     def checked(self, parser: argparse.ArgumentParser,
                 args: argparse.Namespace) -> argparse.Namespace:
@@ -177,7 +186,7 @@ def add_loop_arguments(parser: argparse.ArgumentParser, startup_timeout_s: float
     group.add_argument('--model', default=None,
                        help='use this model file instead of training from the bag')
     group.add_argument('--domain-id', type=int, default=None,
-                       help='ROS_DOMAIN_ID of the run (default: one derived from the pid)')
+                       help='ROS_DOMAIN_ID of the run (default: a free one no other run holds)')
     group.add_argument('--startup-timeout', type=float, default=startup_timeout_s,
                        help='seconds for the processes to come up and connect')
 
@@ -193,5 +202,11 @@ def with_loop_defaults(args: argparse.Namespace) -> argparse.Namespace:
 
 
 def run_domain_id(requested: Optional[int] = None) -> int:
-    """Return `requested`, or a ROS_DOMAIN_ID in 1..200 derived from this process's pid."""
-    return requested if requested is not None else 1 + (os.getpid() * 7) % 200
+    """Return `requested`, or a ROS_DOMAIN_ID no other run holds, held until this process ends.
+
+    Raises
+    ------
+    motion_model.demo.domain_ids.DomainIdError
+        When every ID of the range is held (the message names the range and the lock files).
+    """
+    return requested if requested is not None else claim_domain_id(keep=True).domain
