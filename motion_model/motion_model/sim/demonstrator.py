@@ -28,14 +28,17 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 import math
-from typing import List, NamedTuple, Optional, Sequence, Tuple
+from typing import List, NamedTuple, Optional, Tuple
 
 from motion_model.core.segmentation.filter import CausalDifferentiator
 from motion_model.core.segmentation.spec import FilterSpec
 from motion_model.sim.errors import ParameterError, StateError
+from motion_model.sim.movement import bump as _bump, Movement as _Movement, State as _State
+from motion_model.sim.movement import state as _state
+from motion_model.sim.tracker_noise import TrackerNoise
 from motion_model.sim.world import ball_state, JugglingWorld, time_to_height, WorldParams
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import NDArray
 
 __all__ = ['PHASES', 'FUMBLES', 'Style', 'PhaseTruth', 'Recording', 'VirtualDemonstrator']
 
@@ -203,82 +206,6 @@ class Recording:
         return [truth for truth in self.truth if truth.phase == phase]
 
 
-# -- movements -------------------------------------------------------------------------------
-class _State(NamedTuple):
-    """Position, velocity, acceleration of the hand in the x-z plane, each (2,)."""
-
-    p: FloatArray
-    v: FloatArray
-    a: FloatArray
-
-
-def _state(p: ArrayLike, v: ArrayLike = (0.0, 0.0), a: ArrayLike = (0.0, 0.0)) -> _State:
-    return _State(np.array(p, dtype=float), np.array(v, dtype=float), np.array(a, dtype=float))
-
-
-def _bump(a: int, b: int) -> np.polynomial.Polynomial:
-    """Return ``s^a (1 - s)^b`` scaled to a peak of 1 (zero to 2nd order at both ends)."""
-    poly = np.polynomial.Polynomial([0.0] * a + [1.0]) * np.polynomial.Polynomial([1.0, -1.0]) ** b
-    peak = a / (a + b)
-    return poly / float(poly(peak))
-
-
-class _Movement:
-    """
-    One smooth movement of duration T from state ``start`` to state ``end``.
-
-    The quintic in s = (t - t0) / T meeting both states, plus bumps that vanish with their
-    first two derivatives at both ends: the skew (along the displacement) and the lateral
-    curvature (across it), and any extra bump (e.g. giving way under the ball).
-    """
-
-    def __init__(self, t0: float, duration: float, start: _State, end: _State,
-                 skew: float = 0.0, curvature: float = 0.0,
-                 extra: Sequence[Tuple[np.polynomial.Polynomial, ArrayLike]] = ()) -> None:
-        if not duration > 0.0:
-            raise StateError(f'movement: duration must be > 0 s, got {duration}')
-        self.t0 = t0
-        self.duration = duration
-        self.t1 = t0 + duration
-        T = duration
-        s_matrix = np.array([[1, 0, 0, 0, 0, 0], [0, 1, 0, 0, 0, 0], [0, 0, 2, 0, 0, 0],
-                             [1, 1, 1, 1, 1, 1], [0, 1, 2, 3, 4, 5], [0, 0, 2, 6, 12, 20]],
-                            dtype=float)
-        displacement = end.p - start.p
-        distance = float(np.linalg.norm(displacement))
-        normal = (np.array([-displacement[1], displacement[0]]) / distance if distance > 0.0
-                  else np.zeros(2))
-        skew_bump = _bump(3, 3)
-        self._polys: List[np.polynomial.Polynomial] = []
-        for axis in range(2):
-            rhs = np.array([start.p[axis], start.v[axis] * T, start.a[axis] * T * T,
-                            end.p[axis], end.v[axis] * T, end.a[axis] * T * T])
-            poly = np.polynomial.Polynomial(np.linalg.solve(s_matrix, rhs))
-            # s^3 (1 - s)^3 peaks at 1/64: the progress along the displacement becomes
-            # minimum-jerk + skew s^3 (1 - s)^3, monotonic for |skew| < 10.
-            poly = poly + skew_bump * (skew * displacement[axis] / 64.0)
-            poly = poly + skew_bump * (curvature * normal[axis])
-            for shape, amplitude in extra:
-                poly = poly + shape * float(np.asarray(amplitude)[axis])
-            self._polys.append(poly)
-        self._d1 = [p.deriv(1) for p in self._polys]
-        self._d2 = [p.deriv(2) for p in self._polys]
-
-    def evaluate(self, t: FloatArray) -> Tuple[FloatArray, FloatArray, FloatArray]:
-        """Positions, velocities, accelerations at times ``t`` (k,): each (k, 2)."""
-        s = (t - self.t0) / self.duration
-        T = self.duration
-        p = np.stack([poly(s) for poly in self._polys], axis=-1)
-        v = np.stack([poly(s) for poly in self._d1], axis=-1) / T
-        a = np.stack([poly(s) for poly in self._d2], axis=-1) / (T * T)
-        return p, v, a
-
-    def state_at(self, t: float) -> _State:
-        """Return the state at time ``t``."""
-        p, v, a = self.evaluate(np.array([t]))
-        return _State(p[0], v[0], a[0])
-
-
 # -- the performer ---------------------------------------------------------------------------
 class VirtualDemonstrator:
     """
@@ -372,8 +299,8 @@ class _Session:
         self.glitches: List[int] = []
         self.movements: List[_Movement] = []
         self.cursor = 0          # next sample index
-        self.glitch_left = 0
-        self.glitch_offset = np.zeros(2)
+        self.tracker = TrackerNoise(performer.noise_m, performer.glitch_rate_hz, self.dt,
+                                    self.rng)
 
     # -- draws ------------------------------------------------------------------------------
     def _duration(self, mean: float) -> float:
@@ -412,18 +339,10 @@ class _Session:
             return
         times = np.arange(self.cursor, end, dtype=float) * self.dt
         clean = self._hand(times)
-        noisy = clean + self.rng.normal(0.0, self.performer.noise_m, clean.shape)
-        glitch_probability = self.performer.glitch_rate_hz * self.dt
+        noisy, glitched = self.tracker.measure(clean)
         xz = [0, 2]
-        for t, p, measured in zip(times, clean, noisy):
-            if self.glitch_left == 0 and self.rng.random() < glitch_probability:
-                self.glitch_left = int(self.rng.integers(1, 4))
-                angle = self.rng.uniform(0.0, 2.0 * math.pi)
-                self.glitch_offset = (self.rng.uniform(0.025, 0.08)
-                                      * np.array([math.cos(angle), math.sin(angle)]))
-            if self.glitch_left > 0:
-                measured = measured + self.glitch_offset
-                self.glitch_left -= 1
+        for t, p, measured, glitch in zip(times, clean, noisy, glitched):
+            if glitch:
                 self.glitches.append(self.cursor)
             measured_3d = np.array([measured[0], 0.0, measured[1]])
             estimate = self.filter.update(float(t), measured_3d)
