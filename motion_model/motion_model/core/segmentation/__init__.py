@@ -18,12 +18,13 @@ from motion_model.core.segmentation.machine import (Boundary, END, FINISHED, Pha
 from motion_model.core.segmentation.spec import (AccelerationBelow, COMPONENTS, CRITERIA,
                                                  Criterion, EventCriterion, FilterSpec,
                                                  FORMAT_VERSION, PhaseSpec, PositionReached,
-                                                 TaskSpec, TauComplete, Timeout,
-                                                 VelocitySignChange)
+                                                 SpeedAbove, SpeedBelow, TaskSpec, TauComplete,
+                                                 Timeout, VelocitySignChange)
 
 __all__ = [
     'TaskSpec', 'PhaseSpec', 'FilterSpec', 'Criterion', 'AccelerationBelow', 'PositionReached',
-    'EventCriterion', 'VelocitySignChange', 'TauComplete', 'Timeout', 'CRITERIA', 'COMPONENTS',
+    'EventCriterion', 'VelocitySignChange', 'SpeedAbove', 'SpeedBelow', 'TauComplete', 'Timeout',
+    'CRITERIA', 'COMPONENTS',
     'FORMAT_VERSION', 'PhaseStateMachine', 'segment_recording', 'Boundary', 'Segment', 'START',
     'END', 'SYNCHRONISING', 'RUNNING', 'FINISHED', 'CausalDifferentiator', 'KinematicEstimate',
     'SegmentationError', 'TaskSpecError', 'SampleError',

@@ -18,6 +18,15 @@ toss's stop) the velocity estimate runs ahead of the true one, by a few tenths o
 release. Order 3 removes the acceleration's delay on ramps but overshoots a step by about 60 %
 and needs a longer window for the same noise.
 
+The fit also gives the velocity at the middle sample of its window, half a window back: there
+the estimate is symmetric (for order 2, the slope of a straight-line fit: a positively
+weighted average of the velocity over the window), so it has no overshoot when the hand stops
+and about a third of the newest sample's noise (0.009 m/s per coordinate with the settings
+above). The newest sample's estimate, by contrast, overshoots after a sharp stop (after a
+minimum-jerk reach of 0.35 m in 0.5 s by some 0.06 m/s with a 100 ms window), which a speed
+threshold would take for motion. The speed criteria use the middle sample's estimate, known
+half a window late.
+
 A sample farther than ``outlier_gate_m`` (plus ``max_acceleration`` dt^2 / 2, dt the time
 since the last sample used: what a hand can deviate from the prediction) from the prediction of
 the previous fit (a tracker glitch) is left out of the fit and the prediction stands in for it;
@@ -65,6 +74,11 @@ class KinematicEstimate(NamedTuple):
         for this).
     rejected : bool
         This sample was gated as an outlier; the estimate is the previous fit's prediction.
+    centre_time : float or None
+        Time of the fitted window's middle sample [s] (None before the first fit): half a
+        window back on a uniform stream; a gated sample repeats the previous fit's.
+    centre_velocity : ndarray, shape (3,) or None
+        The fit's velocity there [m/s]: symmetric, no overshoot at a stop, less noise.
 
     """
 
@@ -74,6 +88,8 @@ class KinematicEstimate(NamedTuple):
     acceleration: FloatArray
     ready: bool
     rejected: bool
+    centre_time: Optional[float] = None
+    centre_velocity: Optional[FloatArray] = None
 
 
 def check_position(position: ArrayLike, name: str = 'position') -> FloatArray:
@@ -105,6 +121,7 @@ class CausalDifferentiator:
         self._positions: List[FloatArray] = []
         self._coefficients: Optional[FloatArray] = None   # (order + 1, 3), scaled time
         self._reference_time = 0.0
+        self._centre: Tuple[Optional[float], Optional[FloatArray]] = (None, None)
         self._fit_ready = False
         self._rejected = 0
         # The last window's scaled times, its order and (once they repeat) its operator.
@@ -119,6 +136,7 @@ class CausalDifferentiator:
         self._fit_ready = False
         self._rejected = 0
         self._last_time = None
+        self._centre = (None, None)
 
     def update(self, t: float, position: ArrayLike) -> KinematicEstimate:
         """
@@ -167,7 +185,7 @@ class CausalDifferentiator:
                 if self._rejected <= self.spec.max_rejected:
                     position_est, velocity, acceleration = self._evaluate(t)
                     return KinematicEstimate(t, position_est, velocity, acceleration,
-                                             self._ready(t), True)
+                                             self._ready(t), True, *self._centre)
                 # The jump persisted: it is where the sensor is now.
                 self._times.clear()
                 self._positions.clear()
@@ -184,9 +202,15 @@ class CausalDifferentiator:
         coefficients = self._fit(t)
         # At the newest sample (scaled time 0) the derivatives are the low coefficients.
         window = self.spec.window_s
+        middle = self._times[(len(self._times) - 1) // 2]
+        u = (middle - t) / window
+        slope = coefficients[-1] * (len(coefficients) - 1)
+        for power in range(len(coefficients) - 2, 0, -1):
+            slope = slope * u + power * coefficients[power]
+        self._centre = (middle, slope / window)
         return KinematicEstimate(t, coefficients[0].copy(), coefficients[1] / window,
                                  2.0 * coefficients[2] / (window * window), self._ready(t),
-                                 False)
+                                 False, *self._centre)
 
     # -- internals --------------------------------------------------------------------------
     def _ready(self, t: float) -> bool:

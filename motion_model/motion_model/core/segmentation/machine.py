@@ -8,23 +8,29 @@ targets and durations fed to it: no clock, no I/O.
 
 Phases follow each other: the sample on which a phase ends is the last sample of its segment
 and the first of the next phase's, so the end conditions of one phase are the start conditions
-of the next.
+of the next. The speed criteria (``speed_above``, ``speed_below``) look at the filter's
+velocity at the middle of its window (symmetric: no overshoot when the hand stops), which is
+known half a window late, and their hold makes them wait ``hold_s`` more; they end the phase on
+the first sample of the hold. The machine then ends the phase on that earlier sample and feeds
+the samples after it to the next phase, all within the :meth:`PhaseStateMachine.update` of the
+sample that completed the hold, so a recording and a live stream are cut on the same samples.
 """
 
 from __future__ import annotations
 
+from collections import deque
 from dataclasses import dataclass
 import math
-from typing import (Any, Dict, Iterable, List, Mapping, NamedTuple, Optional, Sequence, Tuple,
-                    Union)
+from typing import (Any, Deque, Dict, Iterable, List, Mapping, NamedTuple, Optional, Sequence,
+                    Tuple, Union)
 
 from motion_model.core.segmentation.errors import SampleError, TaskSpecError
 from motion_model.core.segmentation.filter import (CausalDifferentiator, check_position,
                                                    KinematicEstimate)
 from motion_model.core.segmentation.spec import (AccelerationBelow, COMPONENTS, Criterion,
                                                  EventCriterion, PhaseSpec, PositionReached,
-                                                 TaskSpec, TauComplete, Timeout,
-                                                 VelocitySignChange)
+                                                 SpeedAbove, SpeedBelow, TaskSpec, TauComplete,
+                                                 Timeout, VelocitySignChange)
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
@@ -59,11 +65,12 @@ class Boundary:
     sample : int
         Index of the boundary sample among those fed since the last reset.
     reason : str
-        The criterion that fired (``'acceleration_below'``, ``'event:catch'``, ...); ``''`` for
-        a start.
+        The criterion that fired (``'acceleration_below'``, ``'event:catch'``, ...), followed
+        by ``'+target_moved:<target>'`` when a target of the phase's ``invalid_if_moved``
+        moved during it; ``''`` for a start.
     valid : bool
-        End: whether the segment is a demonstration of the phase (the criterion's ``valid``);
-        start: True.
+        End: whether the segment is a demonstration of the phase (the criterion's ``valid``,
+        and no target of ``invalid_if_moved`` moved); start: True.
     position : ndarray, shape (3,)
         The boundary sample [m] (the filter's estimate if the sample was gated as a glitch).
     velocity : ndarray, shape (3,)
@@ -113,10 +120,10 @@ class Segment:
         estimate where such a sample is a gated glitch); ``<target>.<c>`` the target at the end
         (NaN when never set).
     reason : str
-        The end criterion that fired.
+        The end criterion that fired (as in :class:`Boundary`).
     valid : bool
-        Whether it is a demonstration of the phase (False after a timeout, or a criterion
-        declared ``valid: false``).
+        Whether it is a demonstration of the phase (False after a timeout, a criterion
+        declared ``valid: false``, or a move of a target of ``invalid_if_moved``).
     start_sample, end_sample : int
         Indices of the first and last sample among those fed since the last reset.
     outliers : tuple of int
@@ -150,6 +157,71 @@ class _Sample(NamedTuple):
     time: float
     position: FloatArray     # as measured
     estimate: KinematicEstimate
+    number: int              # index among the samples fed since the last reset
+    events: frozenset        # the world events that came with it
+
+
+class _Hold:
+    """A speed criterion's state in one phase instance: the running peak, the open hold."""
+
+    def __init__(self) -> None:
+        self.peak = 0.0
+        self.start: Optional[_Sample] = None
+        self.last_time = -math.inf       # the newest window middle already looked at
+
+
+class _TargetLog:
+    """
+    The targets' values sample by sample, as far back as the running phase's first sample.
+
+    A target set between two samples holds from the later one on. A criterion with a hold
+    ends a phase on an earlier sample than the newest, so the conditions and the moves of a
+    segment are read from this log at its own samples, not from the latest values.
+    """
+
+    def __init__(self, initial: Mapping[str, Optional[FloatArray]]) -> None:
+        self.base: Dict[str, Optional[FloatArray]] = dict(initial)
+        self.changes: List[Tuple[int, str, Optional[FloatArray]]] = []
+
+    def record(self, from_sample: int, name: str, value: Optional[FloatArray]) -> None:
+        self.changes.append((from_sample, name, value))
+
+    def value_at(self, name: str, sample: int) -> Optional[FloatArray]:
+        value = self.base.get(name)
+        for from_sample, changed, new in self.changes:
+            if from_sample > sample:
+                break
+            if changed == name:
+                value = new
+        return value
+
+    def moved(self, name: str, first: int, last: int) -> bool:
+        """Whether target ``name`` took another value after sample ``first`` up to ``last``."""
+        value = self.value_at(name, first)
+        for from_sample, changed, new in self.changes:
+            if from_sample > last:
+                break
+            if changed != name or from_sample <= first:
+                continue
+            if not _same_point(value, new):
+                return True
+            value = new
+        return False
+
+    def forget_before(self, sample: int) -> None:
+        """Fold the changes up to ``sample`` into the base values."""
+        keep = 0
+        while keep < len(self.changes) and self.changes[keep][0] <= sample:
+            _, name, value = self.changes[keep]
+            self.base[name] = value
+            keep += 1
+        del self.changes[:keep]
+
+
+def _same_point(a: Optional[FloatArray], b: Optional[FloatArray]) -> bool:
+    if a is None or b is None:
+        return a is None and b is None
+    return bool(np.array_equal(a, b, equal_nan=True))
 
 
 class PhaseStateMachine:
@@ -175,10 +247,14 @@ class PhaseStateMachine:
     the phase. An event counts for the phase it arrives in: one that arrives before
     ``min_duration_s`` ends the phase at the first sample after it (a ball caught early is
     still caught), and one that arrives in another phase is not carried over.
-    Kinematic criteria (acceleration, velocity sign, position) wait until the filter is ready,
-    ``0.8 * window_s`` after the first sample or a restart. A ``position_reached`` criterion
-    whose target is unknown (runtime target never set) and ``tau_complete`` without a duration
-    never fire.
+    Kinematic criteria (acceleration, velocity sign, position, speed) wait until the filter is
+    ready, ``0.8 * window_s`` after the first sample or a restart. A ``position_reached``
+    criterion whose target is unknown (runtime target never set) and ``tau_complete`` without a
+    duration never fire. A speed criterion judges the sample at the middle of the filter's
+    window (half a window back), from the phase's first sample on; its hold begins on a
+    sample at least ``min_duration_s`` into the phase, and when it completes, the phase ends
+    on the hold's first sample (see the module docstring): a boundary is announced about
+    ``hold_s + window_s / 2`` after its time.
 
     """
 
@@ -216,6 +292,7 @@ class PhaseStateMachine:
         self._start_time = math.nan
         self._duration: Optional[float] = None
         self._armed: Dict[int, bool] = {}
+        self._holds: Dict[int, _Hold] = {}
         self._phase_events: frozenset = frozenset()   # events seen in the running phase
         self._estimate: Optional[KinematicEstimate] = None
         self._counts: Dict[str, Dict[str, int]] = {p.name: {} for p in self.spec.phases}
@@ -226,6 +303,7 @@ class PhaseStateMachine:
             for criterion in phase_spec.criteria('position_reached'):
                 if isinstance(criterion, PositionReached) and criterion.target == phase_spec.name:
                     self._targets[phase_spec.name] = np.array(criterion.point, dtype=float)
+        self._target_log = _TargetLog(self._targets)
         if phase is not None:
             self._phase_index = self.spec.index(phase)
             self._state = RUNNING
@@ -239,7 +317,7 @@ class PhaseStateMachine:
     # -- runtime inputs ---------------------------------------------------------------------
     def set_target(self, name: str, point: Union[ArrayLike, Mapping[str, float]]) -> None:
         """
-        Set a runtime target.
+        Set a runtime target, from the next sample fed on.
 
         Parameters
         ----------
@@ -262,11 +340,13 @@ class PhaseStateMachine:
             values = check_position(point, f'target {name!r}')
         for target_name in self._resolve_target(name):
             self._targets[target_name] = values.copy()
+            self._target_log.record(self._sample_count, target_name, values.copy())
 
     def clear_target(self, name: str) -> None:
         """Make a target unknown again (its ``position_reached`` criteria stop firing)."""
         for target_name in self._resolve_target(name):
             self._targets[target_name] = None
+            self._target_log.record(self._sample_count, target_name, None)
 
     def target(self, name: str) -> Optional[FloatArray]:
         """Return the current point ``[x, y, z]`` (NaN where unknown) of a target, or None."""
@@ -366,37 +446,70 @@ class PhaseStateMachine:
         measured = check_position(position)
         estimate = self._filter.update(t, measured)
         self._estimate = estimate
-        sample = _Sample(float(t), measured, estimate)
-        index = self._sample_count
+        sample = _Sample(float(t), measured, estimate, self._sample_count, frozenset(events))
         self._sample_count += 1
-        event_names = frozenset(events)
         outputs: List[Output] = []
         if self._state == FINISHED:
             return outputs
         if self._pending_start:
-            self._begin(sample, index, outputs)
+            self._begin(sample, outputs)
             return outputs
+        # A phase ended on an earlier sample (a hold) hands the samples after it to the next
+        # phase, which sees them as if they came now.
+        pending: Deque[_Sample] = deque([sample])
+        while pending and self._state != FINISHED:
+            self._step(pending.popleft(), pending, outputs)
+        return outputs
+
+    def _step(self, sample: _Sample, pending: Deque[_Sample], outputs: List[Output]) -> None:
+        """Run one sample through the current phase's criteria (or the synchronisation)."""
         if self._state == SYNCHRONISING:
             phase = self.spec.phases[-1]
+            self._samples.append(sample)
             elapsed = sample.time - self._first_time(sample)
-            if self._fired(phase, sample, elapsed, event_names, synchronising=True) is not None:
-                self._phase_index = self._start_index
-                self._state = RUNNING
-                self._begin(sample, index, outputs)
-            return outputs
+            fired = self._fired(phase, sample, elapsed, sample.events, synchronising=True)
+            if fired is None:
+                self._forget_synchronising()
+                return
+            at = fired[1]
+            carried = [s for s in self._samples if s.number > at.number]
+            self._phase_index = self._start_index
+            self._state = RUNNING
+            self._begin(at, outputs)
+            pending.extendleft(reversed(carried))
+            return
         self._samples.append(sample)
         phase = self.spec.phases[self._phase_index]
-        self._phase_events |= event_names
-        criterion = self._fired(phase, sample, sample.time - self._start_time,
-                                self._phase_events, synchronising=False)
-        if criterion is not None:
-            self._end(phase, criterion, index, outputs)
-            if self._phase_index + 1 < len(self.spec.phases) or self.spec.cyclic:
-                self._phase_index = (self._phase_index + 1) % len(self.spec.phases)
-                self._begin(sample, index, outputs)
-            else:
-                self._state = FINISHED
-        return outputs
+        self._phase_events |= sample.events
+        fired = self._fired(phase, sample, sample.time - self._start_time,
+                            self._phase_events, synchronising=False)
+        if fired is None:
+            return
+        criterion, at = fired
+        carried = [s for s in self._samples if s.number > at.number]
+        if carried:
+            del self._samples[-len(carried):]
+        self._end(phase, criterion, outputs)
+        if self._phase_index + 1 < len(self.spec.phases) or self.spec.cyclic:
+            self._phase_index = (self._phase_index + 1) % len(self.spec.phases)
+            self._begin(at, outputs)
+            pending.extendleft(reversed(carried))
+        else:
+            self._state = FINISHED
+
+    def _forget_synchronising(self) -> None:
+        """Keep only the samples an open hold may still end the synchronisation on.
+
+        And the filter's window: a speed criterion judges its middle sample.
+        """
+        newest = self._samples[-1]
+        window_start = newest.time - self.spec.filter_spec.window_s - _TIME_EPS
+        keep = [s.number for s in self._samples if s.time >= window_start][:1]
+        keep += [hold.start.number for hold in self._holds.values() if hold.start is not None]
+        oldest = min(keep) if keep else newest.number
+        if self._samples[0].number < oldest:
+            self._samples = [s for s in self._samples if s.number >= oldest]
+        self._target_log.forget_before(oldest)
 
     # -- internals --------------------------------------------------------------------------
     def _first_time(self, sample: _Sample) -> float:
@@ -417,25 +530,26 @@ class PhaseStateMachine:
                             f'targets: {", ".join(self._named_targets) or "none"}; '
                             f'phases: {", ".join(self.spec.phase_names)}')
 
-    def _begin(self, sample: _Sample, index: int, outputs: List[Output]) -> None:
+    def _begin(self, sample: _Sample, outputs: List[Output]) -> None:
         """Start the current phase on ``sample``."""
         self._pending_start = False
         self._state = RUNNING
         self._samples = [sample]
-        self._start_sample = index
+        self._start_sample = sample.number
         self._start_time = sample.time
         self._duration = None
         self._armed = {}
+        self._holds = {}
         self._phase_events = frozenset()
+        self._target_log.forget_before(sample.number)
         phase = self.spec.phases[self._phase_index]
         conditions = self._conditions(phase, sample, None)
-        outputs.append(Boundary(phase.name, START, self._segment_index, sample.time, index, '',
-                                True, _boundary_position(sample), sample.estimate.velocity,
-                                phase.conditions, conditions))
+        outputs.append(Boundary(phase.name, START, self._segment_index, sample.time,
+                                sample.number, '', True, _boundary_position(sample),
+                                sample.estimate.velocity, phase.conditions, conditions))
 
-    def _end(self, phase: PhaseSpec, criterion: Criterion, index: int,
-             outputs: List[Output]) -> None:
-        """End the current phase on the last sample with ``criterion``'s reason."""
+    def _end(self, phase: PhaseSpec, criterion: Criterion, outputs: List[Output]) -> None:
+        """End the current phase on its last sample with ``criterion``'s reason."""
         samples = self._samples
         first, last = samples[0], samples[-1]
         conditions = self._conditions(phase, first, last)
@@ -444,14 +558,20 @@ class PhaseStateMachine:
         positions = np.array([s.position for s in samples])[:, columns]
         outliers = tuple(i for i, s in enumerate(samples) if s.estimate.rejected)
         reason = criterion.reason
+        valid = criterion.valid
+        moved = [name for name in phase.invalid_if_moved
+                 if self._target_log.moved(name, first.number, last.number)]
+        if moved:
+            reason += ''.join(f'+target_moved:{name}' for name in moved)
+            valid = False
         counts = self._counts[phase.name]
         counts[reason] = counts.get(reason, 0) + 1
-        outputs.append(Boundary(phase.name, END, self._segment_index, last.time, index, reason,
-                                criterion.valid, _boundary_position(last),
+        outputs.append(Boundary(phase.name, END, self._segment_index, last.time, last.number,
+                                reason, valid, _boundary_position(last),
                                 last.estimate.velocity, phase.conditions, conditions))
         outputs.append(Segment(phase.name, self._segment_index, times, positions,
                                phase.variables, phase.conditions, conditions.copy(), reason,
-                               criterion.valid, self._start_sample, index, outliers))
+                               valid, self._start_sample, last.number, outliers))
         self._segment_index += 1
 
     def _conditions(self, phase: PhaseSpec, first: _Sample,
@@ -466,23 +586,32 @@ class PhaseStateMachine:
                 if last is not None:
                     values[i] = _boundary_position(last)[axis]
             else:
-                point = self._targets.get(prefix)
+                sample = first if last is None else last
+                point = self._target_log.value_at(prefix, sample.number)
                 if point is not None and axis is not None:
                     values[i] = point[axis]
         return values
 
     def _fired(self, phase: PhaseSpec, sample: _Sample, elapsed: float, events: frozenset,
-               synchronising: bool) -> Optional[Criterion]:
-        """Return the first end criterion of ``phase`` that fires on ``sample``, or None."""
+               synchronising: bool) -> Optional[Tuple[Criterion, _Sample]]:
+        """Return the first end criterion of ``phase`` that fires on ``sample``, or None.
+
+        With it, the sample the phase ends on: ``sample``, or the first of a completed hold.
+        """
         estimate = sample.estimate
         debounced = elapsed >= phase.min_duration_s - _TIME_EPS
         for number, criterion in enumerate(phase.end):
+            if isinstance(criterion, (SpeedAbove, SpeedBelow)):
+                start = self._speed_hold(number, criterion, phase, sample, elapsed)
+                if start is not None:
+                    return criterion, start
+                continue
             if isinstance(criterion, VelocitySignChange) and estimate.ready:
                 velocity = float(estimate.velocity[_AXIS[criterion.component]])
                 rising = criterion.direction == 'negative_to_positive'
                 if self._armed.get(number, False):
                     if debounced and (velocity > 0.0 if rising else velocity < 0.0):
-                        return criterion
+                        return criterion, sample
                 elif (velocity < -criterion.min_speed if rising
                       else velocity > criterion.min_speed):
                     self._armed[number] = True
@@ -491,24 +620,24 @@ class PhaseStateMachine:
                 if synchronising:
                     continue
                 if isinstance(criterion, Timeout) and elapsed >= criterion.after_s - _TIME_EPS:
-                    return criterion
+                    return criterion, sample
                 if (isinstance(criterion, TauComplete) and debounced
                         and self._duration is not None
                         and elapsed >= self._duration - _TIME_EPS):
-                    return criterion
+                    return criterion, sample
                 continue
             if not debounced:
                 continue
             if isinstance(criterion, EventCriterion) and criterion.name in events:
-                return criterion
+                return criterion, sample
             if isinstance(criterion, AccelerationBelow) and estimate.ready:
                 axis = _AXIS[criterion.component]
                 if estimate.acceleration[axis] < criterion.threshold and (
                         criterion.min_velocity is None
                         or estimate.velocity[axis] >= criterion.min_velocity):
-                    return criterion
+                    return criterion, sample
             if isinstance(criterion, PositionReached) and estimate.ready:
-                point = self._targets.get(criterion.target)
+                point = self._target_log.value_at(criterion.target, sample.number)
                 if point is None:
                     continue
                 axes = [_AXIS[c] for c in criterion.components]
@@ -516,7 +645,51 @@ class PhaseStateMachine:
                 if not np.all(np.isfinite(offset)):
                     continue
                 if float(np.linalg.norm(offset)) <= criterion.radius:
-                    return criterion
+                    return criterion, sample
+        return None
+
+    def _speed_hold(self, number: int, criterion: Union[SpeedAbove, SpeedBelow],
+                    phase: PhaseSpec, sample: _Sample, elapsed: float) -> Optional[_Sample]:
+        """Advance a speed criterion to the newest window middle.
+
+        Returns its hold's first sample once the hold is complete, else None.
+        """
+        hold = self._holds.setdefault(number, _Hold())
+        estimate = sample.estimate
+        centre_time, centre_velocity = estimate.centre_time, estimate.centre_velocity
+        if not estimate.ready or centre_time is None or centre_velocity is None:
+            hold.start = None
+            return None
+        if centre_time <= hold.last_time + _TIME_EPS:
+            return None         # a gated glitch: the fit, and its middle, did not move
+        hold.last_time = centre_time
+        judged = self._buffered(centre_time)
+        if judged is None:
+            return None         # before the phase (or the synchronisation) began
+        debounced = elapsed - (sample.time - judged.time) >= phase.min_duration_s - _TIME_EPS
+        axes = [_AXIS[c] for c in (criterion.components or phase.variables)]
+        speed = float(np.linalg.norm(centre_velocity[axes]))
+        hold.peak = max(hold.peak, speed)
+        sample = judged
+        if isinstance(criterion, SpeedAbove):
+            holding = speed > criterion.threshold
+        else:
+            holding = (hold.peak >= criterion.min_peak
+                       and speed < criterion.level(hold.peak))
+        if not (debounced and holding):
+            hold.start = None
+            return None
+        if hold.start is None:
+            hold.start = sample
+        if sample.time - hold.start.time >= criterion.hold_s - _TIME_EPS:
+            return hold.start
+        return None
+
+    def _buffered(self, t: float) -> Optional[_Sample]:
+        """Return the kept sample (of the phase, or of the synchronisation) at time ``t``."""
+        for kept in reversed(self._samples):
+            if kept.time <= t + _TIME_EPS:
+                return kept if kept.time >= t - _TIME_EPS else None
         return None
 
 
@@ -527,7 +700,8 @@ def _boundary_position(sample: _Sample) -> FloatArray:
 
 def segment_recording(spec: TaskSpec, times: ArrayLike, positions: ArrayLike,
                       events: Sequence[Sequence[Any]] = (),
-                      synchronise: Optional[bool] = None) -> List[Segment]:
+                      synchronise: Optional[bool] = None,
+                      targets: Sequence[Sequence[Any]] = ()) -> List[Segment]:
     """
     Segment a whole recording with the same state machine the nodes run.
 
@@ -545,6 +719,11 @@ def segment_recording(spec: TaskSpec, times: ArrayLike, positions: ArrayLike,
         its time; events after the last sample are dropped.
     synchronise : bool, optional
         As in :class:`PhaseStateMachine` (default: True for a cyclic task).
+    targets : sequence of tuples
+        Runtime targets ``(time [s], name, point (3,) [m])``, e.g. from the world's ``target``
+        topic: each is set (:meth:`PhaseStateMachine.set_target`) before the first sample at
+        or after its time, as a node does when the message comes; those after the last
+        sample are dropped.
 
     Returns
     -------
@@ -566,9 +745,19 @@ def segment_recording(spec: TaskSpec, times: ArrayLike, positions: ArrayLike,
         where = int(np.searchsorted(t, float(event[0]) - _TIME_EPS, side='left'))
         if where < t.shape[0]:
             per_sample.setdefault(where, []).append(event[1])
+    target_samples: Dict[int, List[Tuple[str, Any]]] = {}
+    for number, target in enumerate(targets):
+        if len(target) != 3 or not isinstance(target[1], str):
+            raise SampleError(f'targets[{number}]: expected (time, name, point), got '
+                              f'{target!r}')
+        where = int(np.searchsorted(t, float(target[0]) - _TIME_EPS, side='left'))
+        if where < t.shape[0]:
+            target_samples.setdefault(where, []).append((target[1], target[2]))
     machine = PhaseStateMachine(spec, synchronise=synchronise)
     segments: List[Segment] = []
     for i in range(t.shape[0]):
+        for name, point in target_samples.get(i, ()):
+            machine.set_target(name, point)
         for output in machine.update(float(t[i]), p[i], per_sample.get(i, ())):
             if isinstance(output, Segment):
                 segments.append(output)

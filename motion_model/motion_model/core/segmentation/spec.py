@@ -14,7 +14,7 @@ generated from them (``make docs``). In outline::
     frame: world
     cyclic: true
     n_samples: 200
-    topics: {pose: tracker/pose_1, events: events}
+    topics: {pose: tracker/pose_1, events: events, targets: {<target>: <topic>}}
     filter: {method: local_polynomial, order: 2, window_s: 0.05, outlier_gate_m: 0.01,
              max_rejected: 5, max_acceleration: 100.0}
     targets: {<name>: null | {x: .., y: .., z: ..}}
@@ -26,9 +26,11 @@ generated from them (``make docs``). In outline::
         duration: given | regressed | world
         constraints: {final_velocity: {z: from_demonstrations}, free_conditions: [end.z]}
         min_duration_s: 0.2
+        invalid_if_moved: [<target>]
         end:                # the first that fires ends the phase
           - {criterion: acceleration_below | position_reached | event |
-                        velocity_sign_change | tau_complete | timeout, ...}
+                        velocity_sign_change | speed_above | speed_below | tau_complete |
+                        timeout, ...}
 """
 
 from __future__ import annotations
@@ -44,7 +46,8 @@ import yaml
 
 __all__ = [
     'FORMAT_VERSION', 'COMPONENTS', 'CRITERIA', 'FilterSpec', 'Criterion', 'AccelerationBelow',
-    'PositionReached', 'EventCriterion', 'VelocitySignChange', 'TauComplete', 'Timeout',
+    'PositionReached', 'EventCriterion', 'VelocitySignChange', 'SpeedAbove', 'SpeedBelow',
+    'TauComplete', 'Timeout',
     'PhaseSpec', 'TaskSpec', 'Key', 'NO_DEFAULT', 'TASK_KEYS', 'TOPIC_KEYS', 'FILTER_KEYS',
     'PHASE_KEYS', 'CONSTRAINT_KEYS', 'CRITERION_KEYS',
 ]
@@ -187,6 +190,76 @@ class VelocitySignChange(Criterion):
 
 
 @dataclass(frozen=True, kw_only=True)
+class SpeedAbove(Criterion):
+    """
+    Fires once the filtered speed has stayed above ``threshold`` [m/s] for ``hold_s`` [s].
+
+    Movement onset, as reaching studies detect it. The boundary is the first sample of that
+    stretch, so a hold makes the criterion fire ``hold_s`` after the sample it ends the phase
+    on: the phase state machine then ends the phase there, and the samples after it begin the
+    next phase. Online the boundary is thus known ``hold_s`` late, and offline it is the same
+    sample. The threshold is absolute: a fraction of the movement's peak speed cannot be known
+    at its onset, when the peak is still to come.
+
+    Attributes
+    ----------
+    threshold : float
+        [m/s].
+    hold_s : float
+        How long the speed must stay above [s]; 0: fires on the first sample above.
+    components : tuple of str
+        The coordinates of the velocity whose norm is the speed.
+
+    """
+
+    kind: ClassVar[str] = 'speed_above'
+    threshold: float
+    hold_s: float = 0.0
+    components: Tuple[str, ...] = ()
+
+
+@dataclass(frozen=True, kw_only=True)
+class SpeedBelow(Criterion):
+    """
+    Fires once the filtered speed has stayed below a threshold for ``hold_s`` [s].
+
+    Movement offset. The threshold is ``threshold`` [m/s], or ``peak_fraction`` of the running
+    peak speed of the phase (the highest speed since the phase began, which is known at every
+    sample, so the criterion is causal), or with both the higher of the two (an absolute floor
+    above the noise). It is armed once the running peak has reached ``min_peak`` [m/s], so a
+    phase that begins slowly does not end at once. As with :class:`SpeedAbove`, the boundary
+    is the first sample of the hold.
+
+    Attributes
+    ----------
+    threshold : float or None
+        Absolute threshold [m/s].
+    peak_fraction : float or None
+        Fraction of the running peak speed.
+    min_peak : float
+        [m/s].
+    hold_s : float
+        [s].
+    components : tuple of str
+        As in :class:`SpeedAbove`.
+
+    """
+
+    kind: ClassVar[str] = 'speed_below'
+    threshold: Optional[float] = None
+    peak_fraction: Optional[float] = None
+    min_peak: float = 0.0
+    hold_s: float = 0.0
+    components: Tuple[str, ...] = ()
+
+    def level(self, peak: float) -> float:
+        """Return the threshold [m/s] for a running peak speed ``peak`` [m/s]."""
+        absolute = self.threshold if self.threshold is not None else 0.0
+        relative = self.peak_fraction * peak if self.peak_fraction is not None else 0.0
+        return max(absolute, relative)
+
+
+@dataclass(frozen=True, kw_only=True)
 class TauComplete(Criterion):
     """Fires when tau = elapsed / duration reaches 1 (only when a duration has been set)."""
 
@@ -204,7 +277,8 @@ class Timeout(Criterion):
 
 #: Criterion name in the task file -> class.
 CRITERIA: Dict[str, type] = {cls.kind: cls for cls in (
-    AccelerationBelow, PositionReached, EventCriterion, VelocitySignChange, TauComplete, Timeout)}
+    AccelerationBelow, PositionReached, EventCriterion, VelocitySignChange, SpeedAbove,
+    SpeedBelow, TauComplete, Timeout)}
 
 
 @dataclass(frozen=True)
@@ -235,6 +309,9 @@ class PhaseSpec:
         End criteria in priority order.
     min_duration_s : float
         [s] before any criterion but a timeout may fire.
+    invalid_if_moved : tuple of str
+        Targets whose move during the phase makes its segment no demonstration (a reach
+        whose target jumped was corrected on the way).
 
     """
 
@@ -248,6 +325,7 @@ class PhaseSpec:
     reconstruction_tolerance_m: float = 0.001
     final_velocity: Dict[str, Union[float, str]] = field(default_factory=dict, hash=False)
     free_conditions: Tuple[str, ...] = ()
+    invalid_if_moved: Tuple[str, ...] = ()
 
     def criteria(self, kind: str) -> List[Criterion]:
         """Return the end criteria of type ``kind`` (a name of :data:`CRITERIA`)."""
@@ -273,6 +351,9 @@ class TaskSpec:
         M, the size of the uniform tau grid of the fit.
     pose_topic, events_topic : str
         Topics a recording is read from.
+    target_topics : dict
+        Runtime target name -> the geometry_msgs/PointStamped topic that sets it in a
+        recording (the world's ``target``).
     filter_spec : FilterSpec
         The causal differentiator's settings (the file's ``filter``).
     targets : dict
@@ -289,6 +370,7 @@ class TaskSpec:
     n_samples: int = 200
     pose_topic: str = 'tracker/pose_1'
     events_topic: str = 'events'
+    target_topics: Dict[str, str] = field(default_factory=dict, hash=False)
     filter_spec: FilterSpec = FilterSpec()
     targets: Dict[str, Optional[Point]] = field(default_factory=dict, hash=False)
     source: str = '<memory>'
@@ -362,7 +444,8 @@ class TaskSpec:
             'frame': self.frame,
             'cyclic': self.cyclic,
             'n_samples': self.n_samples,
-            'topics': {'pose': self.pose_topic, 'events': self.events_topic},
+            'topics': {'pose': self.pose_topic, 'events': self.events_topic,
+                       **({'targets': dict(self.target_topics)} if self.target_topics else {})},
             'filter': {'method': self.filter_spec.method, 'order': self.filter_spec.order,
                        'window_s': self.filter_spec.window_s,
                        'outlier_gate_m': self.filter_spec.outlier_gate_m,
@@ -454,6 +537,10 @@ TOPIC_KEYS: Tuple[Key, ...] = (
     Key('pose', 'string', 'PoseStamped topic of the hand.', default=TaskSpec.pose_topic),
     Key('events', 'string', 'WorldEvent topic (toss, catch, drop).',
         default=TaskSpec.events_topic),
+    Key('targets', 'mapping', '`<target>: <topic>`: a geometry_msgs/PointStamped topic of the '
+        "world's target (e.g. `goal: target`); each message sets that runtime (null) target "
+        "from its stamp on, for the phases' `<target>.<c>` conditions and `invalid_if_moved`.",
+        default={}),
 )
 #: ``filter`` (:class:`FilterSpec`).
 FILTER_KEYS: Tuple[Key, ...] = (
@@ -492,6 +579,9 @@ PHASE_KEYS: Tuple[Key, ...] = (
         default=PhaseSpec.reconstruction_tolerance_m, minimum=0.0, strict=True,
         unit='m'),
     Key('constraints', 'mapping', 'Final-velocity constraint (eq. 9; see `constraints`).'),
+    Key('invalid_if_moved', 'target list', 'Declared targets whose move during the phase '
+        'makes its segment no demonstration (reason `target_moved:<target>`): a reach whose '
+        'target jumped was corrected on the way.', default=[]),
 )
 #: ``phases[].constraints``.
 CONSTRAINT_KEYS: Tuple[Key, ...] = (
@@ -536,6 +626,32 @@ CRITERION_KEYS: Dict[str, Tuple[Key, ...]] = {
             'starts from.', default=VelocitySignChange.min_speed, minimum=0.0, unit='m/s'),
         Key('valid', 'boolean', _VALID_TEXT, default=VelocitySignChange.valid),
     ),
+    SpeedAbove.kind: (
+        Key('threshold', 'number', 'Fires once the filtered speed has stayed above this for '
+            'hold_s.', required=True, minimum=0.0, strict=True, unit='m/s'),
+        Key('hold_s', 'number', 'How long the speed must stay above; the boundary is the '
+            "hold's first sample (known hold_s later).", default=SpeedAbove.hold_s,
+            minimum=0.0, unit='s'),
+        Key('components', 'components', 'The coordinates whose velocity norm is the speed; '
+            "default: the phase's variables."),
+        Key('valid', 'boolean', _VALID_TEXT, default=SpeedAbove.valid),
+    ),
+    SpeedBelow.kind: (
+        Key('threshold', 'number', 'Absolute threshold; with peak_fraction, the higher of '
+            'the two (at least one of them).', default=SpeedBelow.threshold, minimum=0.0,
+            strict=True, unit='m/s', nullable=True),
+        Key('peak_fraction', 'number', "Threshold as a fraction of the phase's running peak "
+            'speed (causal: the highest so far).', default=SpeedBelow.peak_fraction,
+            minimum=0.0, maximum=1.0, strict=True, nullable=True),
+        Key('min_peak', 'number', 'Armed once the running peak speed has reached this.',
+            default=SpeedBelow.min_peak, minimum=0.0, unit='m/s'),
+        Key('hold_s', 'number', 'How long the speed must stay below; the boundary is the '
+            "hold's first sample (known hold_s later).", default=SpeedBelow.hold_s,
+            minimum=0.0, unit='s'),
+        Key('components', 'components', 'The coordinates whose velocity norm is the speed; '
+            "default: the phase's variables."),
+        Key('valid', 'boolean', _VALID_TEXT, default=SpeedBelow.valid),
+    ),
     TauComplete.kind: (
         Key('valid', 'boolean', _VALID_TEXT, default=TauComplete.valid),
     ),
@@ -577,7 +693,8 @@ def _scalar(keys: Sequence[Key], name: str, data: Mapping[str, Any], where: _Whe
             raise where.error(f'expected {key.minimum} or {key.maximum}, got {number}')
         return number
     if key.kind == 'number':
-        return _number(value, where, key.unit, key.minimum, strict=key.strict)
+        return _number(value, where, key.unit, key.minimum, strict=key.strict,
+                       maximum=key.maximum)
     raise TypeError(f'{name}: {key.kind} is not a scalar kind')
 
 
@@ -603,6 +720,13 @@ def _criterion_to_dict(criterion: Criterion, phase_name: str) -> Dict[str, Any]:
     elif isinstance(criterion, VelocitySignChange):
         out.update(component=criterion.component, direction=criterion.direction,
                    min_speed=criterion.min_speed)
+    elif isinstance(criterion, SpeedAbove):
+        out.update(threshold=criterion.threshold, hold_s=criterion.hold_s,
+                   components=list(criterion.components))
+    elif isinstance(criterion, SpeedBelow):
+        out.update(threshold=criterion.threshold, peak_fraction=criterion.peak_fraction,
+                   min_peak=criterion.min_peak, hold_s=criterion.hold_s,
+                   components=list(criterion.components))
     elif isinstance(criterion, Timeout):
         out.update(after_s=criterion.after_s)
     out['valid'] = criterion.valid
@@ -620,6 +744,8 @@ def _phase_to_dict(phase: PhaseSpec) -> Dict[str, Any]:
         'constraints': {'final_velocity': dict(phase.final_velocity),
                         'free_conditions': list(phase.free_conditions)},
         'min_duration_s': phase.min_duration_s,
+        **({'invalid_if_moved': list(phase.invalid_if_moved)} if phase.invalid_if_moved
+           else {}),
         'end': [_criterion_to_dict(c, phase.name) for c in phase.end],
     }
 
@@ -660,14 +786,16 @@ def _string(value: Any, where: _Where) -> str:
 
 
 def _number(value: Any, where: _Where, unit: str, minimum: Optional[float] = None,
-            strict: bool = False) -> float:
-    """Check a finite real (not a bool), optionally >= or > ``minimum``."""
+            strict: bool = False, maximum: Optional[float] = None) -> float:
+    """Check a finite real (not a bool), optionally >= or > ``minimum`` and <= ``maximum``."""
     if isinstance(value, bool) or not isinstance(value, (int, float)) \
             or not math.isfinite(value):
         raise where.error(f'expected a finite number [{unit}], got {value!r}')
     if minimum is not None and (value <= minimum if strict else value < minimum):
         relation = '>' if strict else '>='
         raise where.error(f'expected a number {relation} {minimum} [{unit}], got {value!r}')
+    if maximum is not None and value > maximum:
+        raise where.error(f'expected a number <= {maximum} [{unit}], got {value!r}')
     return float(value)
 
 
@@ -770,6 +898,21 @@ def _parse_criterion(value: Any, where: _Where, phase_name: str, variables: Tupl
         return VelocitySignChange(
             component=_scalar(keys, 'component', data, where),
             direction=_scalar(keys, 'direction', data, where), min_speed=min_speed, **common)
+    if kind in ('speed_above', 'speed_below'):
+        components = (_components(data['components'], where / 'components')
+                      if 'components' in data else variables)
+        hold_s = _scalar(keys, 'hold_s', data, where)
+        threshold = _scalar(keys, 'threshold', data, where)
+        if kind == 'speed_above':
+            return SpeedAbove(threshold=threshold, hold_s=hold_s, components=components,
+                              **common)
+        peak_fraction = _scalar(keys, 'peak_fraction', data, where)
+        if threshold is None and peak_fraction is None:
+            raise where.error('give threshold [m/s], peak_fraction, or both (the higher '
+                              'counts)')
+        return SpeedBelow(threshold=threshold, peak_fraction=peak_fraction,
+                          min_peak=_scalar(keys, 'min_peak', data, where), hold_s=hold_s,
+                          components=components, **common)
     if kind == 'tau_complete':
         return TauComplete(**common)
     return Timeout(after_s=_scalar(keys, 'after_s', data, where), **common)
@@ -825,6 +968,14 @@ def _parse_phase(value: Any, where: _Where,
         if final_velocity and not free:
             raise cwhere.error('final_velocity needs free_conditions (the conditions that may '
                                'change to meet it)')
+    invalid_if_moved = _string_list(
+        data.get('invalid_if_moved', _key(PHASE_KEYS, 'invalid_if_moved').default),
+        where / 'invalid_if_moved', allow_empty=True)
+    for i, target in enumerate(invalid_if_moved):
+        if target not in targets:
+            declared = ', '.join(targets) or 'none'
+            raise (where / f'invalid_if_moved[{i}]').error(
+                f'unknown target {target!r}; targets declared: {declared}')
     if not isinstance(data['end'], list) or not data['end']:
         raise (where / 'end').error(f'expected a non-empty list of criteria, got {data["end"]!r}')
     end = tuple(_parse_criterion(c, where / f'end[{i}]', name, variables, targets)
@@ -836,7 +987,7 @@ def _parse_phase(value: Any, where: _Where,
     return PhaseSpec(name=name, variables=variables, conditions=conditions,
                      n_harmonics=n_harmonics, reconstruction_tolerance_m=tolerance,
                      duration=duration, final_velocity=final_velocity, free_conditions=free,
-                     end=end, min_duration_s=min_duration)
+                     end=end, min_duration_s=min_duration, invalid_if_moved=invalid_if_moved)
 
 
 def _check_condition(name: str, where: _Where, variables: Tuple[str, ...],
@@ -874,6 +1025,10 @@ def _parse_task(data: Any, source: str) -> TaskSpec:
                       *_names(TOPIC_KEYS))
     pose_topic = _scalar(TOPIC_KEYS, 'pose', topics, where / 'topics')
     events_topic = _scalar(TOPIC_KEYS, 'events', topics, where / 'topics')
+    raw_target_topics = topics.get('targets', _key(TOPIC_KEYS, 'targets').default)
+    if not isinstance(raw_target_topics, dict):
+        raise (where / 'topics' / 'targets').error(
+            f'expected a mapping <target>: <topic>, got {raw_target_topics!r}')
     filter_spec = _parse_filter(top.get('filter', _key(TASK_KEYS, 'filter').default),
                                 where / 'filter')
     raw_targets = top.get('targets', _key(TASK_KEYS, 'targets').default) or {}
@@ -887,6 +1042,17 @@ def _parse_task(data: Any, source: str) -> TaskSpec:
             # start.<v> / end.<v> are the phase's boundary positions.
             raise twhere.error('start and end name the phase boundaries; pick another name')
         targets[target_name] = None if value is None else _point(value, twhere)
+    target_topics: Dict[str, str] = {}
+    for target_name, topic in raw_target_topics.items():
+        twhere = where / 'topics' / 'targets' / str(target_name)
+        if target_name not in targets:
+            declared = ', '.join(map(str, targets)) or 'none'
+            raise twhere.error(f'unknown target {target_name!r}; declare it in targets '
+                               f'(declared: {declared})')
+        if targets[target_name] is not None:
+            raise twhere.error(f'target {target_name!r} is fixed in targets; only a runtime '
+                               '(null) target can come from a topic')
+        target_topics[target_name] = _string(topic, twhere)
     raw_phases = top['phases']
     if not isinstance(raw_phases, list) or not raw_phases:
         raise (where / 'phases').error(f'expected a non-empty list, got {raw_phases!r}')
@@ -901,5 +1067,6 @@ def _parse_task(data: Any, source: str) -> TaskSpec:
         raise (where / 'targets').error(f'{", ".join(clash)}: a target may not share a name '
                                         'with a phase')
     return TaskSpec(name=name, phases=phases, frame=frame, cyclic=cyclic, n_samples=n_samples,
-                    pose_topic=pose_topic, events_topic=events_topic, filter_spec=filter_spec,
+                    pose_topic=pose_topic, events_topic=events_topic,
+                    target_topics=target_topics, filter_spec=filter_spec,
                     targets=targets, source=source)
