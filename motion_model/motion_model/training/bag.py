@@ -3,8 +3,11 @@ rosbag2 input and output of demonstration recordings, without a ROS installation
 
 A recording is the hand's pose stream (``geometry_msgs/msg/PoseStamped``, default topic
 ``tracker/pose_1``) plus the world's events (``motion_model_interfaces/msg/WorldEvent`` on
-``events``).  Both rosbag2 storage formats (``mcap`` and ``sqlite3``) are read and written with
-the `rosbags` library; times come from the header stamps, not from the recorder's receive time.
+``events``) and, for a task whose world shows targets, the target's positions
+(``geometry_msgs/msg/PointStamped`` on ``target``: one message when a target appears and one
+when it moves, stamped when it did).  Both rosbag2 storage formats (``mcap`` and ``sqlite3``)
+are read and written with the `rosbags` library; times come from the header stamps, not from
+the recorder's receive time.
 Every failure (a missing topic, a wrong message type, a corrupt or truncated file) is raised as a
 :class:`BagError` that names the bag.
 
@@ -46,11 +49,14 @@ __all__ = [
     'DamagedBagWarning',
     'BagDamage',
     'POSE_TYPE',
+    'TARGET_TYPE',
     'WORLD_EVENT_TYPE',
     'WORLD_EVENT_MSG',
     'DEFAULT_POSE_TOPIC',
     'DEFAULT_EVENTS_TOPIC',
+    'DEFAULT_TARGET_TOPIC',
     'EventRecord',
+    'TargetRecord',
     'BagRecording',
     'typestore',
     'list_topics',
@@ -63,9 +69,11 @@ FloatArray = NDArray[np.float64]
 PathLike = Union[str, pathlib.Path]
 
 POSE_TYPE = 'geometry_msgs/msg/PoseStamped'
+TARGET_TYPE = 'geometry_msgs/msg/PointStamped'
 WORLD_EVENT_TYPE = 'motion_model_interfaces/msg/WorldEvent'
 DEFAULT_POSE_TOPIC = 'tracker/pose_1'
 DEFAULT_EVENTS_TOPIC = 'events'
+DEFAULT_TARGET_TOPIC = 'target'
 
 #: The fields of ``motion_model_interfaces/msg/WorldEvent.msg`` (a test checks that they match
 #: the interfaces package), embedded so that bags are read and written without that package.
@@ -189,6 +197,24 @@ class EventRecord(NamedTuple):
     velocity: FloatArray
 
 
+class TargetRecord(NamedTuple):
+    """One message of a target topic: where the world's target is from ``time`` on.
+
+    Attributes
+    ----------
+    time : float
+        Header stamp [s], on the same time base as :attr:`BagRecording.times`.
+    topic : str
+        The topic, as stored in the bag.
+    point : ndarray, shape (3,)
+        [m].
+    """
+
+    time: float
+    topic: str
+    point: FloatArray
+
+
 class BagRecording(NamedTuple):
     """The pose stream and the events of one bag, as arrays.
 
@@ -218,6 +244,10 @@ class BagRecording(NamedTuple):
     damage : BagDamage or None
         What was lost when the bag was cut off and read with ``strict=False``; None when the
         bag is whole.
+    orientations : ndarray, shape (m, 4) or None
+        The poses' orientations, quaternions ``[x, y, z, w]`` (same order as ``positions``).
+    targets : tuple of TargetRecord
+        The messages of the target topics read, in stamp order.
     """
 
     path: pathlib.Path
@@ -231,6 +261,8 @@ class BagRecording(NamedTuple):
     n_duplicates: int
     custom_data: Dict[str, str]
     damage: Optional[BagDamage] = None
+    orientations: Optional[FloatArray] = None
+    targets: Tuple[TargetRecord, ...] = ()
 
 
 def typestore() -> Typestore:
@@ -385,19 +417,24 @@ class _Messages(NamedTuple):
     """The decoded messages of the topics read, before they become arrays."""
 
     pose_conns: List[Connection]
-    event_conns: List[Connection]
+    event_conns: List[Connection]     # the events' and the targets' connections
     stamps: List[int]
     xyz: List[Tuple[float, float, float]]
+    quaternions: List[Tuple[float, float, float, float]]
     events_raw: List[Tuple[int, str, FloatArray, FloatArray]]
+    targets_raw: List[Tuple[int, str, FloatArray]]
     frame_id: Optional[str]
     custom: Dict[str, str]
     damage: Optional[BagDamage]
 
 
 def _select(bag: pathlib.Path, connections: Sequence[Connection], pose_topic: str,
-            events_topic: Optional[str],
-            events_required: bool) -> Tuple[List[Connection], List[Connection]]:
-    """Return the pose and event connections (see :func:`_find_connections`)."""
+            events_topic: Optional[str], events_required: bool,
+            target_topics: Sequence[str] = ()) -> Tuple[List[Connection], List[Connection]]:
+    """Return the pose connections, and those of the events and the targets.
+
+    A missing target topic is an error (see :func:`_find_connections`).
+    """
     pose_conns = _find_connections(bag, connections, pose_topic, POSE_TYPE)
     event_conns: List[Connection] = []
     if events_topic is not None:
@@ -406,22 +443,31 @@ def _select(bag: pathlib.Path, connections: Sequence[Connection], pose_topic: st
         except TopicNotFoundError:
             if events_required:
                 raise
+    for topic in target_topics:
+        event_conns += _find_connections(bag, connections, topic, TARGET_TYPE)
     return pose_conns, event_conns
 
 
 def _decode(bag: pathlib.Path, pose_conns: List[Connection], event_conns: List[Connection],
             messages: Iterator[Tuple[Connection, bytes]], total: int,
             progress: Optional[bool]) -> Tuple[List[int], List[Tuple[float, float, float]],
+                                               List[Tuple[float, float, float, float]],
                                                List[Tuple[int, str, FloatArray, FloatArray]],
+                                               List[Tuple[int, str, FloatArray]],
                                                Optional[str]]:
-    """Decode pose and event messages: stamps [ns], positions, events, the first frame_id."""
+    """Decode pose, event and target messages.
+
+    Returns stamps [ns], positions, orientations, events, targets and the first frame_id.
+    """
     store = _store_for(pose_conns + event_conns)
     pose_ids = {conn.id for conn in pose_conns}
     show = (sys.stderr.isatty() and total >= _PROGRESS_MIN_MESSAGES
             if progress is None else progress)
     stamps: List[int] = []
     xyz: List[Tuple[float, float, float]] = []
+    quaternions: List[Tuple[float, float, float, float]] = []
     events_raw: List[Tuple[int, str, FloatArray, FloatArray]] = []
+    targets_raw: List[Tuple[int, str, FloatArray]] = []
     frame_id: Optional[str] = None
     with tqdm(total=total, desc=bag.name, unit='msg', file=sys.stderr, disable=not show,
               leave=False) as bar:
@@ -430,10 +476,16 @@ def _decode(bag: pathlib.Path, pose_conns: List[Connection], event_conns: List[C
             msg = store.deserialize_cdr(raw, conn.msgtype)
             if conn.id in pose_ids:
                 point = msg.pose.position  # type: ignore[attr-defined]
+                turn = msg.pose.orientation  # type: ignore[attr-defined]
                 stamps.append(_stamp_of(msg))
                 xyz.append((point.x, point.y, point.z))
+                quaternions.append((turn.x, turn.y, turn.z, turn.w))
                 if frame_id is None:
                     frame_id = str(msg.header.frame_id)  # type: ignore[attr-defined]
+            elif conn.msgtype == TARGET_TYPE:
+                point = msg.point  # type: ignore[attr-defined]
+                targets_raw.append((_stamp_of(msg), conn.topic,
+                                    np.array([point.x, point.y, point.z])))
             else:
                 events_raw.append((
                     _stamp_of(msg), str(msg.name),  # type: ignore[attr-defined]
@@ -441,18 +493,19 @@ def _decode(bag: pathlib.Path, pose_conns: List[Connection], event_conns: List[C
                               msg.position.z]),  # type: ignore[attr-defined]
                     np.array([msg.velocity.x, msg.velocity.y,  # type: ignore[attr-defined]
                               msg.velocity.z])))  # type: ignore[attr-defined]
-    return stamps, xyz, events_raw, frame_id
+    return stamps, xyz, quaternions, events_raw, targets_raw, frame_id
 
 
 def _read_whole(bag: pathlib.Path, pose_topic: str, events_topic: Optional[str],
-                events_required: bool, progress: Optional[bool]) -> _Messages:
+                events_required: bool, progress: Optional[bool],
+                target_topics: Sequence[str] = ()) -> _Messages:
     """Read a bag with rosbags' seeking reader (which refuses a cut-off file)."""
     reader = _open_reader(bag)
     try:
         connections = list(reader.connections)
         custom = getattr(getattr(reader.storage, 'metadata', None), 'custom', None) or {}
         pose_conns, event_conns = _select(bag, connections, pose_topic, events_topic,
-                                          events_required)
+                                          events_required, target_topics)
         wanted = pose_conns + event_conns
         decoded = _decode(bag, pose_conns, event_conns,
                           ((conn, raw) for conn, _, raw in reader.messages(connections=wanted)),
@@ -526,7 +579,8 @@ def _recorded_counts(info: Dict[str, Any], topics: Sequence[str],
 
 
 def _read_salvaged(bag: pathlib.Path, pose_topic: str, events_topic: Optional[str],
-                   events_required: bool, progress: Optional[bool]) -> Optional[_Messages]:
+                   events_required: bool, progress: Optional[bool],
+                   target_topics: Sequence[str] = ()) -> Optional[_Messages]:
     """Read the complete messages of a cut-off bag; None when it is not cut off.
 
     Raises
@@ -535,7 +589,7 @@ def _read_salvaged(bag: pathlib.Path, pose_topic: str, events_topic: Optional[st
         A storage file is damaged otherwise than cut off, or nothing complete is left of it.
     """
     files, info = _bag_files(bag)
-    keep = _topic_filter(pose_topic, events_topic)
+    keep = _topic_filter(pose_topic, events_topic, *target_topics)
     parts = []
     for file in files:
         try:
@@ -560,7 +614,7 @@ def _read_salvaged(bag: pathlib.Path, pose_topic: str, events_topic: Optional[st
                      if cid in by_id]
     try:
         pose_conns, event_conns = _select(bag, connections, pose_topic, events_topic,
-                                          events_required)
+                                          events_required, target_topics)
     except TopicNotFoundError:
         if messages:
             raise
@@ -604,7 +658,8 @@ def _read_salvaged(bag: pathlib.Path, pose_topic: str, events_topic: Optional[st
 def read_recording(path: PathLike, *, pose_topic: str = DEFAULT_POSE_TOPIC,
                    events_topic: Optional[str] = DEFAULT_EVENTS_TOPIC,
                    events_required: bool = False,
-                   progress: Optional[bool] = None, strict: bool = True) -> BagRecording:
+                   progress: Optional[bool] = None, strict: bool = True,
+                   target_topics: Sequence[str] = ()) -> BagRecording:
     """Read the pose stream and the world events of one bag into arrays.
 
     Parameters
@@ -629,6 +684,9 @@ def read_recording(path: PathLike, *, pose_topic: str = DEFAULT_POSE_TOPIC,
         that did not close the bag).  False reads its complete messages, sets
         :attr:`BagRecording.damage` and issues a :class:`DamagedBagWarning` saying what was
         lost.
+    target_topics : sequence of str
+        Topics of ``geometry_msgs/msg/PointStamped`` target messages to read (matched as
+        ``pose_topic``); each must be in the bag.
 
     Returns
     -------
@@ -653,15 +711,18 @@ def read_recording(path: PathLike, *, pose_topic: str = DEFAULT_POSE_TOPIC,
                                    for file in files):
         # A bag its recorder did not close; rosbags may read a torn database without
         # noticing that its end is missing.
-        read = _read_salvaged(bag, pose_topic, events_topic, events_required, progress)
+        read = _read_salvaged(bag, pose_topic, events_topic, events_required, progress,
+                              target_topics)
     else:
         try:
-            read = _read_whole(bag, pose_topic, events_topic, events_required, progress)
+            read = _read_whole(bag, pose_topic, events_topic, events_required, progress,
+                               target_topics)
         except CorruptBagError:
             if bag.is_dir() and not (bag / 'metadata.yaml').exists():
                 raise
             # Cut off, or damaged otherwise: the salvage says which (None: neither).
-            read = _read_salvaged(bag, pose_topic, events_topic, events_required, progress)
+            read = _read_salvaged(bag, pose_topic, events_topic, events_required, progress,
+                                  target_topics)
             if read is None:
                 raise
     if read is None:
@@ -686,6 +747,7 @@ def _arrays(bag: pathlib.Path, read: _Messages) -> BagRecording:
     order = np.argsort(stamp_array, kind='stable')
     stamp_array = stamp_array[order]
     positions = np.asarray(read.xyz, dtype=float)[order]
+    orientations = np.asarray(read.quaternions, dtype=float).reshape(-1, 4)[order]
     keep = np.concatenate(([True], np.diff(stamp_array) > 0))
     # Relative to a whole second, in integer nanoseconds: float64 seconds since 1970 would keep
     # only 0.2 us.
@@ -694,12 +756,15 @@ def _arrays(bag: pathlib.Path, read: _Messages) -> BagRecording:
     events = tuple(
         EventRecord((stamp - epoch) * 1e-9, name, position, velocity)
         for stamp, name, position, velocity in sorted(read.events_raw, key=lambda item: item[0]))
+    targets = tuple(TargetRecord((stamp - epoch) * 1e-9, topic, point)
+                    for stamp, topic, point in sorted(read.targets_raw, key=lambda item: item[0]))
+    event_conns = [conn for conn in read.event_conns if conn.msgtype == WORLD_EVENT_TYPE]
     return BagRecording(
         path=bag, times=times, positions=positions[keep], events=events, epoch_ns=epoch,
         frame_id=read.frame_id or '', pose_topic=read.pose_conns[0].topic,
-        events_topic=read.event_conns[0].topic if read.event_conns else None,
+        events_topic=event_conns[0].topic if event_conns else None,
         n_duplicates=int(np.count_nonzero(~keep)), custom_data=read.custom,
-        damage=read.damage)
+        damage=read.damage, orientations=orientations[keep], targets=targets)
 
 
 def read_recordings(paths: Sequence[PathLike], **options: Any) -> List[BagRecording]:
@@ -730,7 +795,10 @@ def write_recording(path: PathLike, times: ArrayLike, positions: ArrayLike,
                     pose_topic: str = DEFAULT_POSE_TOPIC,
                     events_topic: str = DEFAULT_EVENTS_TOPIC, frame_id: str = 'world',
                     compress: bool = False,
-                    custom_data: Optional[Dict[str, str]] = None) -> pathlib.Path:
+                    custom_data: Optional[Dict[str, str]] = None,
+                    orientations: Optional[ArrayLike] = None,
+                    targets: Iterable[Sequence[Any]] = (),
+                    target_topic: str = DEFAULT_TARGET_TOPIC) -> pathlib.Path:
     """Write a demonstration recording as a rosbag2 directory.
 
     Parameters
@@ -740,7 +808,7 @@ def write_recording(path: PathLike, times: ArrayLike, positions: ArrayLike,
     times : array_like, shape (m,)
         Sample times [s] (>= 0), written as header stamps and log times, rounded to 1 ns.
     positions : array_like, shape (m, 3)
-        Hand positions ``[x, y, z]`` [m]; the orientation is written as the identity.
+        Hand positions ``[x, y, z]`` [m].
     events : iterable of (time, name, position, velocity)
         World events; ``position`` and ``velocity`` have 3 components, or 2 (``[x, z]`` of
         the juggling plane, y = 0).
@@ -754,6 +822,14 @@ def write_recording(path: PathLike, times: ArrayLike, positions: ArrayLike,
         zstd chunk compression (mcap only; ``ros2 bag`` reads it natively).
     custom_data : dict of str to str, optional
         Written to ``custom_data`` of ``metadata.yaml`` (e.g. how the bag was made).
+    orientations : array_like, shape (m, 4), optional
+        Hand orientations, unit quaternions ``[x, y, z, w]``; default the identity.
+    targets : iterable of (time, point)
+        The world's target messages: time [s] and point ``[x, y, z]`` [m], written as
+        ``geometry_msgs/msg/PointStamped`` on ``target_topic`` (a topic only when there are
+        some).
+    target_topic : str
+        Its name.
 
     Returns
     -------
@@ -780,6 +856,21 @@ def write_recording(path: PathLike, times: ArrayLike, positions: ArrayLike,
     if time_array.size and time_array.min() < 0.0:
         raise BagError(f'{bag}: times must be >= 0 (they become header stamps), '
                        f'got {time_array.min()}')
+    if orientations is None:
+        quaternions = np.tile([0.0, 0.0, 0.0, 1.0], (time_array.size, 1))
+    else:
+        quaternions = np.asarray(orientations, dtype=float)
+        if quaternions.shape != (time_array.size, 4) or not np.all(np.isfinite(quaternions)):
+            raise BagError(f'{bag}: expected finite orientations ({time_array.size}, 4), got '
+                           f'shape {quaternions.shape}')
+        norms = np.linalg.norm(quaternions, axis=1)
+        if quaternions.size and np.max(np.abs(norms - 1.0)) > 1e-6:
+            raise BagError(f'{bag}: orientations must be unit quaternions [x, y, z, w]; norms '
+                           f'range {norms.min():.6f}..{norms.max():.6f}')
+    target_list = [(_stamp_ns(item[0]), _point3(item[1], f'{bag}: target {index}'))
+                   for index, item in enumerate(targets)]
+    if any(stamp < 0 for stamp, _ in target_list):
+        raise BagError(f'{bag}: target times must be >= 0 (they become header stamps)')
     event_list = [(_stamp_ns(item[0]), str(item[1]),
                    _point3(item[2], f'{bag}: event {index} position'),
                    _point3(item[3], f'{bag}: event {index} velocity'))
@@ -790,7 +881,7 @@ def write_recording(path: PathLike, times: ArrayLike, positions: ArrayLike,
     point_t, vector_t = types['geometry_msgs/msg/Point'], types['geometry_msgs/msg/Vector3']
     pose_t, quat_t = types['geometry_msgs/msg/Pose'], types['geometry_msgs/msg/Quaternion']
     pose_stamped_t, event_t = types[POSE_TYPE], types[WORLD_EVENT_TYPE]
-    identity = quat_t(x=0.0, y=0.0, z=0.0, w=1.0)
+    point_stamped_t = types[TARGET_TYPE]
 
     def header(stamp: int) -> Any:
         return header_t(stamp=time_t(sec=stamp // 1_000_000_000, nanosec=stamp % 1_000_000_000),
@@ -799,12 +890,16 @@ def write_recording(path: PathLike, times: ArrayLike, positions: ArrayLike,
     # Merge both streams in stamp order, as a recorder would have received them.
     records: List[Tuple[int, int, Any]] = [
         (_stamp_ns(t), 0, pose_stamped_t(header=header(_stamp_ns(t)), pose=pose_t(
-            position=point_t(x=p[0], y=p[1], z=p[2]), orientation=identity)))
-        for t, p in zip(time_array.tolist(), position_array.tolist())]
+            position=point_t(x=p[0], y=p[1], z=p[2]),
+            orientation=quat_t(x=q[0], y=q[1], z=q[2], w=q[3]))))
+        for t, p, q in zip(time_array.tolist(), position_array.tolist(), quaternions.tolist())]
     records += [(stamp, 1, event_t(header=header(stamp), name=name,
                                    position=point_t(x=pos[0], y=pos[1], z=pos[2]),
                                    velocity=vector_t(x=vel[0], y=vel[1], z=vel[2])))
                 for stamp, name, pos, vel in event_list]
+    records += [(stamp, 2, point_stamped_t(header=header(stamp),
+                                           point=point_t(x=pos[0], y=pos[1], z=pos[2])))
+                for stamp, pos in target_list]
     records.sort(key=lambda item: (item[0], item[1]))
     try:
         writer = Writer(bag, version=Writer.VERSION_LATEST, storage_plugin=_STORAGE[storage])
@@ -819,10 +914,13 @@ def write_recording(path: PathLike, times: ArrayLike, positions: ArrayLike,
         pose_conn = writer.add_connection(_normalized(pose_topic), POSE_TYPE, typestore=store)
         event_conn = writer.add_connection(_normalized(events_topic), WORLD_EVENT_TYPE,
                                            typestore=store)
+        conns = [(pose_conn, POSE_TYPE), (event_conn, WORLD_EVENT_TYPE)]
+        if target_list:
+            conns.append((writer.add_connection(_normalized(target_topic), TARGET_TYPE,
+                                                typestore=store), TARGET_TYPE))
         for stamp, kind, msg in records:
-            typename = WORLD_EVENT_TYPE if kind else POSE_TYPE
-            writer.write(event_conn if kind else pose_conn, stamp,
-                         store.serialize_cdr(msg, typename))
+            conn, typename = conns[kind]
+            writer.write(conn, stamp, store.serialize_cdr(msg, typename))
         writer.close()
     except BaseException:
         writer.abort()

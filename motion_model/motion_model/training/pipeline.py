@@ -30,8 +30,9 @@ from motion_model.core import basis_derivative, ModelError, PhaseModel, TaskMode
 from motion_model.core.execution import demonstrated_final_velocity
 from motion_model.core.segmentation import (AccelerationBelow, Criterion, EventCriterion,
                                             PhaseSpec, PositionReached, Segment,
-                                            segment_recording, SegmentationError, TaskSpec,
-                                            TauComplete, Timeout, VelocitySignChange)
+                                            segment_recording, SegmentationError, SpeedAbove,
+                                            SpeedBelow, TaskSpec, TauComplete, Timeout,
+                                            VelocitySignChange)
 from motion_model.core.segmentation.spec import FROM_DEMONSTRATIONS
 from motion_model.training import bag as bagio
 from motion_model.training.screening import (DEFAULT_MAX_FRACTION, DEFAULT_THRESHOLD,
@@ -84,6 +85,9 @@ class Recording:
         The events topic that was read (None for CSV or when the bag had none).
     damage : motion_model.training.bag.BagDamage or None
         What was lost when the bag was cut off and read with ``strict=False`` (None: whole).
+    targets : tuple of tuples
+        Runtime targets ``(time [s], target name, point (3,) [m])`` from the task's target
+        topics, on the same time base.
     """
 
     source: str
@@ -92,6 +96,7 @@ class Recording:
     events: Tuple[Tuple[Any, ...], ...] = ()
     events_topic: Optional[str] = None
     damage: Optional[bagio.BagDamage] = None
+    targets: Tuple[Tuple[float, str, FloatArray], ...] = ()
 
 
 @dataclass(frozen=True)
@@ -308,7 +313,8 @@ def write_csv_recording(path: PathLike, times: ArrayLike, positions: ArrayLike,
 def load_recordings(paths: Sequence[PathLike], *, pose_topic: str = bagio.DEFAULT_POSE_TOPIC,
                     events_topic: Optional[str] = bagio.DEFAULT_EVENTS_TOPIC,
                     events_required: bool = False,
-                    progress: Optional[bool] = None, strict: bool = True) -> List[Recording]:
+                    progress: Optional[bool] = None, strict: bool = True,
+                    target_topics: Optional[Mapping[str, str]] = None) -> List[Recording]:
     """Read recordings: ``*.csv`` files as CSV, everything else as rosbag2.
 
     Parameters
@@ -324,6 +330,9 @@ def load_recordings(paths: Sequence[PathLike], *, pose_topic: str = bagio.DEFAUL
     strict : bool
         Refuse a cut-off bag (default); False reads its complete messages and issues a
         :class:`~motion_model.training.bag.DamagedBagWarning` saying what was lost.
+    target_topics : mapping of str to str, optional
+        Target name -> its PointStamped topic (a task's ``topics.targets``); every bag must
+        have them (CSV files have no targets).
 
     Returns
     -------
@@ -344,12 +353,25 @@ def load_recordings(paths: Sequence[PathLike], *, pose_topic: str = bagio.DEFAUL
         if source.lower().endswith('.csv'):
             out.append(read_csv_recording(source))
             continue
+        names = dict(target_topics or {})
         rec = bagio.read_recording(source, pose_topic=pose_topic, events_topic=events_topic,
                                    events_required=events_required, progress=progress,
-                                   strict=strict)
+                                   strict=strict, target_topics=list(names.values()))
         out.append(Recording(source, rec.times, rec.positions, tuple(rec.events),
-                             rec.events_topic, rec.damage))
+                             rec.events_topic, rec.damage,
+                             tuple((target.time, _target_name(names, target.topic),
+                                    target.point) for target in rec.targets)))
     return out
+
+
+def _target_name(names: Mapping[str, str], topic: str) -> str:
+    """Return the target whose topic a bag's stored ``topic`` is (as the bag reader matched it)."""
+    stored = topic if topic.startswith('/') else '/' + topic
+    for name, wanted in names.items():
+        full = wanted if wanted.startswith('/') else '/' + wanted
+        if stored == full or (not wanted.startswith('/') and stored.endswith(full)):
+            return name
+    raise TrainingError(f'internal: target topic {topic} matches none of {dict(names)}')
 
 
 # -- criteria in words -----------------------------------------------------------------------
@@ -366,6 +388,15 @@ def describe_criterion(criterion: Criterion) -> str:
     if isinstance(criterion, VelocitySignChange):
         return (f'velocity_sign_change ({criterion.component} velocity '
                 f'{criterion.direction.replace("_", " ")}, after {criterion.min_speed:g} m/s)')
+    if isinstance(criterion, SpeedAbove):
+        return (f'speed_above (speed above {criterion.threshold:g} m/s for '
+                f'{criterion.hold_s:g} s)')
+    if isinstance(criterion, SpeedBelow):
+        levels = ([f'{criterion.threshold:g} m/s'] if criterion.threshold is not None else []) \
+            + ([f'{criterion.peak_fraction:g} of the peak'] if criterion.peak_fraction is not None
+               else [])
+        return (f'speed_below (speed below {" and ".join(levels)} for {criterion.hold_s:g} s, '
+                f'after a peak of {criterion.min_peak:g} m/s)')
     if isinstance(criterion, TauComplete):
         return 'tau_complete (the planned duration elapsed)'
     if isinstance(criterion, Timeout):
@@ -495,7 +526,7 @@ def train(recordings: Sequence[Recording], spec: TaskSpec, *, robust: bool = Tru
     for rec in recordings:
         try:
             segments: List[Segment] = segment_recording(spec, rec.times, rec.positions,
-                                                        rec.events)
+                                                        rec.events, targets=rec.targets)
         except SegmentationError as err:
             raise TrainingError(f'{rec.source}: cannot be segmented: {err}') from None
         total_segments += len(segments)
@@ -616,5 +647,5 @@ def train_files(paths: Sequence[PathLike], task: Union[TaskSpec, PathLike], *,
     recordings = load_recordings(paths, pose_topic=pose_topic or spec.pose_topic,
                                  events_topic=events_topic or spec.events_topic,
                                  events_required=needs_events, progress=progress,
-                                 strict=strict)
+                                 strict=strict, target_topics=spec.target_topics)
     return train(recordings, spec, read_time_s=time.perf_counter() - started, **options)
