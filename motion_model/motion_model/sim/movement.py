@@ -17,7 +17,7 @@ from motion_model.sim.errors import StateError
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-__all__ = ['State', 'state', 'bump', 'minimum_jerk', 'Movement']
+__all__ = ['State', 'state', 'bump', 'arc', 'minimum_jerk', 'Movement']
 
 FloatArray = NDArray[np.float64]
 # The quintic's boundary conditions in s: p, p', p'' at s = 0 and s = 1.
@@ -48,6 +48,17 @@ def bump(a: int, b: int) -> np.polynomial.Polynomial:
     poly = np.polynomial.Polynomial([0.0] * a + [1.0]) * np.polynomial.Polynomial([1.0, -1.0]) ** b
     peak = a / (a + b)
     return poly / float(poly(peak))
+
+
+def arc() -> np.polynomial.Polynomial:
+    """Return ``4 P(s) (1 - P(s))``, P the minimum-jerk progress: a bow that makes a path an arc.
+
+    Added across a minimum-jerk movement, the offset from the straight line is a parabola in
+    the distance covered (a bump in s would rise faster than the progress and hook the path's
+    ends); it peaks at 1 mid-way and vanishes with its first two derivatives at both ends.
+    """
+    progress = np.polynomial.Polynomial([0.0, 0.0, 0.0, 10.0, -15.0, 6.0])
+    return 4.0 * progress * (1.0 - progress)
 
 
 def minimum_jerk(s: ArrayLike) -> FloatArray:

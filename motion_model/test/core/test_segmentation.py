@@ -5,8 +5,8 @@ import pathlib
 
 from motion_model.core.segmentation import (AccelerationBelow, CausalDifferentiator, FilterSpec,
                                             PhaseStateMachine, PositionReached, SampleError,
-                                            Segment, segment_recording, TaskSpec, TaskSpecError,
-                                            VelocitySignChange)
+                                            Segment, segment_recording, SpeedAbove, SpeedBelow,
+                                            TaskSpec, TaskSpecError, VelocitySignChange)
 from motion_model.sim.demonstrator import PHASES, VirtualDemonstrator
 from motion_model.sim.world import WorldParams
 import numpy as np
@@ -551,3 +551,293 @@ def test_machine_input_errors(spec):
         segment_recording(spec, [0.0, 1.0, 2.0], np.zeros((3, 2)))
     with pytest.raises(SampleError, match=r'events\[0\]: expected \(time, name'):
         segment_recording(spec, [0.0, 1.0], np.zeros((2, 3)), [(0.5,)])
+
+
+# -- segmentation by speed (the reaching task) -----------------------------------------------
+REACHING_FILE = TASK_FILE.parent / 'reaching_task.yaml'
+SPEED_FILTER = {'window_s': 0.1, 'max_acceleration': 20.0}
+
+
+def xyz_path(times, start, end, t0, duration):
+    """A minimum-jerk reach from ``start`` to ``end`` over [t0, t0 + duration]: (m, 3)."""
+    s = np.clip((times - t0) / duration, 0.0, 1.0)
+    progress = s ** 3 * (10 - 15 * s + 6 * s * s)
+    return np.asarray(start) + np.outer(progress, np.subtract(end, start))
+
+
+def minimum_jerk_speed(times, distance, t0, duration):
+    s = np.clip((times - t0) / duration, 0.0, 1.0)
+    return distance / duration * 30 * s ** 2 * (1 - s) ** 2
+
+
+def reach_phases(rest_end, reach_end, min_duration_s=0.1):
+    """A task of two phases, 'rest' then 'reach', cut by speed."""
+    data = {'format_version': 1, 'task': 'speed', 'cyclic': False, 'filter': SPEED_FILTER,
+            'phases': []}
+    for name, end in (('rest', rest_end), ('reach', reach_end)):
+        data['phases'].append({'name': name, 'variables': ['x', 'y', 'z'],
+                               'conditions': ['start.x', 'end.x'], 'n_harmonics': 5,
+                               'duration': 'given', 'min_duration_s': min_duration_s,
+                               'end': end})
+    return TaskSpec.from_dict(data)
+
+
+ONSET = {'criterion': 'speed_above', 'threshold': 0.05, 'hold_s': 0.05}
+OFFSET = {'criterion': 'speed_below', 'peak_fraction': 0.05, 'threshold': 0.03,
+          'min_peak': 0.2, 'hold_s': 0.05}
+
+
+def _reach_signal(seed=0, distance=0.3, duration=0.7, noise_m=0.0005):
+    rng = np.random.default_rng(seed)
+    times = np.arange(int(2.0 * RATE)) * DT
+    clean = xyz_path(times, [0.3, 0.0, -0.2], [0.3 + distance, 0.1, -0.2], 0.5, duration)
+    return times, clean + rng.normal(0.0, noise_m, clean.shape)
+
+
+def test_reaching_task_file():
+    spec = TaskSpec.load(REACHING_FILE)
+    assert spec.phase_names == ('rest', 'reach', 'hold', 'return') and spec.cyclic
+    assert spec.target_topics == {'goal': 'target'} and spec.targets == {'goal': None}
+    for phase in spec.phases:
+        assert phase.variables == ('x', 'y', 'z')
+        assert phase.conditions == ('start.x', 'start.y', 'start.z', 'end.x', 'end.y', 'end.z')
+        assert phase.criteria('timeout') and phase.criteria('tau_complete')
+    for name in ('rest', 'hold'):
+        onset = spec.phase(name).end[0]
+        assert isinstance(onset, SpeedAbove) and onset.threshold == 0.05
+        assert onset.components == ('x', 'y', 'z')
+    for name in ('reach', 'return'):
+        offset = spec.phase(name).end[0]
+        assert isinstance(offset, SpeedBelow) and offset.peak_fraction == 0.05
+        assert offset.level(1.0) == 0.05 and offset.level(0.2) == 0.03
+    assert spec.phase('reach').invalid_if_moved == ('goal',)
+    assert spec.phase('return').invalid_if_moved == ()
+    assert TaskSpec.from_dict(spec.to_dict(), source=spec.source) == spec
+    assert TaskSpec.from_yaml(yaml.safe_dump(spec.to_dict()), source=spec.source) == spec
+
+
+@pytest.mark.parametrize('end, message', [
+    ([{'criterion': 'speed_below', 'hold_s': 0.05}],
+     r"phase 'p': end\[0\]: speed_below: give threshold \[m/s\], peak_fraction, or both"),
+    ([{'criterion': 'speed_below', 'peak_fraction': 1.5}],
+     r'speed_below: peak_fraction: expected a number <= 1.0'),
+    ([{'criterion': 'speed_below', 'peak_fraction': 0.0}],
+     r'speed_below: peak_fraction: expected a number > 0.0'),
+    ([{'criterion': 'speed_above', 'hold_s': 0.05}],
+     r"speed_above: missing required key 'threshold'"),
+    ([{'criterion': 'speed_above', 'threshold': 0.05, 'hold_s': -0.1}],
+     r'speed_above: hold_s: expected a number >= 0.0'),
+    ([{'criterion': 'speed_above', 'threshold': 0.05, 'peak_fraction': 0.05}],
+     r"speed_above: unknown key 'peak_fraction'"),
+    ([{'criterion': 'speed_above', 'threshold': 0.05, 'components': ['w']}],
+     r'speed_above: components: \[0\]: expected one of x, y, z'),
+])
+def test_bad_speed_criteria_raise_clear_errors(end, message):
+    with pytest.raises(TaskSpecError, match=message):
+        one_phase(end)
+
+
+@pytest.mark.parametrize('change, message', [
+    ({'invalid_if_moved': ['moon']}, r"invalid_if_moved\[0\]: unknown target 'moon'"),
+    ({'topics': {'targets': {'moon': 'target'}}},
+     r"topics: targets: moon: unknown target 'moon'; declare it in targets"),
+    ({'topics': {'targets': {'fixed': 'target'}}},
+     r"target 'fixed' is fixed in targets; only a runtime \(null\) target"),
+    ({'topics': {'targets': ['target']}}, r'topics: targets: expected a mapping'),
+])
+def test_bad_target_topics_and_moves_raise_clear_errors(change, message):
+    data = one_phase([{'criterion': 'timeout', 'after_s': 1.0}],
+                     targets={'goal': None, 'fixed': {'x': 0.1}}).to_dict()
+    for key, value in change.items():
+        (data['phases'][0] if key == 'invalid_if_moved' else data)[key] = value
+    with pytest.raises(TaskSpecError, match=message):
+        TaskSpec.from_dict(data)
+
+
+def test_filter_centre_velocity_is_the_middle_samples_and_does_not_overshoot_a_stop():
+    spec = FilterSpec(window_s=0.1, max_acceleration=20.0)
+    times = np.arange(int(1.5 * RATE)) * DT
+    # Exact for a quadratic, at the window's middle sample.
+    f = CausalDifferentiator(spec)
+    for t in times[:60]:
+        estimate = f.update(t, [0.1 + 0.2 * t + 0.5 * t * t, 0.0, 0.0])
+    assert estimate.centre_time == pytest.approx(times[59] - 12 * DT)
+    assert estimate.centre_velocity[0] == pytest.approx(0.2 + estimate.centre_time, abs=1e-9)
+    # After a brisk minimum-jerk stop (0.35 m in 0.5 s), the newest sample's speed swings back
+    # up by several cm/s; the middle sample's stays below a few mm/s.
+    positions = xyz_path(times, [0.3, 0.0, 0.0], [0.65, 0.0, 0.0], 0.2, 0.5)
+    f = CausalDifferentiator(spec)
+    newest, centre = [], []
+    for t, p in zip(times, positions):
+        estimate = f.update(t, p)
+        newest.append((t, abs(estimate.velocity[0])))
+        centre.append((estimate.centre_time, abs(estimate.centre_velocity[0])))
+    after = 0.7 + 0.02
+    assert max(v for t, v in newest if t > after) > 0.04
+    assert max(v for t, v in centre if t > after) < 0.005
+
+
+def test_speed_onset_and_offset_fire_near_the_true_crossings_online_and_offline():
+    spec = reach_phases([ONSET], [OFFSET, {'criterion': 'timeout', 'after_s': 5.0}])
+    truth_speed = minimum_jerk_speed(np.arange(int(2.0 * RATE)) * DT, np.hypot(0.3, 0.1),
+                                     0.5, 0.7)
+    onset_truth = int(np.flatnonzero(truth_speed > 0.05)[0])
+    offset_truth = int(np.flatnonzero(truth_speed >= 0.05 * truth_speed.max())[-1]) + 1
+    for seed in range(5):
+        times, positions = _reach_signal(seed)
+        machine, outputs = run(spec, times, positions)
+        (_, rest), (_, reach) = ends(outputs)
+        assert rest.reason == 'speed_above' and reach.reason == 'speed_below'
+        assert abs(rest.end_sample - onset_truth) <= 3, (seed, rest.end_sample, onset_truth)
+        assert abs(reach.end_sample - offset_truth) <= 3, (seed, reach.end_sample, offset_truth)
+        assert reach.start_sample == rest.end_sample
+        # Offline (segment_recording) cuts the same samples, with the same data.
+        offline = segment_recording(spec, times, positions, synchronise=False)
+        assert [(s.phase, s.start_sample, s.end_sample, s.reason) for s in offline] == \
+            [(s.phase, s.start_sample, s.end_sample, s.reason) for s in (rest, reach)]
+        for a, b in zip(offline, (rest, reach)):
+            assert_array_equal(a.times, b.times)
+            assert_array_equal(a.positions, b.positions)
+            assert_array_equal(a.conditions, b.conditions)
+
+
+def test_a_hold_ends_the_phase_on_its_first_sample_known_later():
+    spec = reach_phases([ONSET], [OFFSET])
+    times, positions = _reach_signal(0)
+    _, outputs = run(spec, times, positions)
+    (announced, rest), (_, reach) = ends(outputs)
+    # Announced half a window (the filter's middle sample) plus the hold after its sample.
+    delay = (announced - rest.end_sample) * DT
+    assert 0.1 - 2 * DT <= delay <= 0.1 + 2 * DT
+    boundaries = [o for i, o in outputs if not isinstance(o, Segment)]
+    start = next(b for b in boundaries if b.phase == 'reach' and b.kind == 'start')
+    assert start.sample == rest.end_sample and start.time == times[rest.end_sample]
+    # The samples between the boundary and the announcement belong to the reach.
+    assert reach.times[0] == times[rest.end_sample]
+    assert rest.times[-1] == times[rest.end_sample]
+    # Without a hold the onset is known half a window after its sample.
+    spec = reach_phases([{**ONSET, 'hold_s': 0.0}], [OFFSET])
+    (announced, rest_now), _ = ends(run(spec, times, positions)[1])
+    assert (announced - rest_now.end_sample) * DT == pytest.approx(0.05, abs=DT)
+    assert abs(rest_now.end_sample - rest.end_sample) <= 1
+
+
+def test_a_short_burst_of_speed_is_held_off():
+    times = np.arange(int(1.5 * RATE)) * DT
+    # A 5 mm shift in 0.1 s: the filtered speed is above 0.05 m/s for 11 samples (46 ms),
+    # peaking at 0.063 m/s: short of the 50 ms hold.
+    positions = xyz_path(times, [0.3, 0.0, 0.0], [0.305, 0.0, 0.0], 0.6, 0.1)
+    assert not ends(run(reach_phases([ONSET], [OFFSET]), times, positions)[1])
+    (_, rest), = ends(run(reach_phases([{**ONSET, 'hold_s': 0.0}], [OFFSET]), times,
+                          positions)[1])
+    assert 0.6 < times[rest.end_sample] < 0.65
+    # A hold of 40 ms is shorter than the burst: it fires, on the same sample.
+    (_, held), = ends(run(reach_phases([{**ONSET, 'hold_s': 0.04}], [OFFSET]), times,
+                          positions)[1])
+    assert held.end_sample == rest.end_sample
+
+
+def test_the_offset_follows_the_running_peak_and_waits_for_min_peak():
+    # The same shape at two speeds: 5 % of each one's own peak.
+    for distance in (0.15, 0.45):
+        times, positions = _reach_signal(0, distance=distance, noise_m=0.0)
+        relative = {**OFFSET, 'threshold': None}
+        _, outputs = run(reach_phases([ONSET], [relative]), times, positions)
+        (_, rest), (_, reach) = ends(outputs)
+        speed = minimum_jerk_speed(times, np.hypot(distance, 0.1), 0.5, 0.7)
+        truth = int(np.flatnonzero(speed >= 0.05 * speed.max())[-1]) + 1
+        assert abs(reach.end_sample - truth) <= 2, (distance, reach.end_sample, truth)
+    # Never armed below min_peak: a slow drift ends nothing.
+    slow = {**OFFSET, 'min_peak': 1.0}
+    times, positions = _reach_signal(0)
+    found = ends(run(reach_phases([ONSET], [slow]), times, positions)[1])
+    assert [s.phase for _, s in found] == ['rest']
+
+
+def test_targets_are_read_at_the_boundary_and_their_moves_spoil_a_phase():
+    data = reach_phases([ONSET], [OFFSET, {'criterion': 'timeout', 'after_s': 3.0}]).to_dict()
+    data['targets'] = {'goal': None}
+    data['cyclic'] = True
+    for phase in data['phases']:
+        phase['conditions'] = ['start.x', 'end.x', 'goal.x', 'goal.y']
+    data['phases'][1]['invalid_if_moved'] = ['goal']
+    spec = TaskSpec.from_dict(data)
+    times, positions = _reach_signal(0)
+
+    def feed(moves):
+        machine = PhaseStateMachine(spec, synchronise=False)
+        outputs = []
+        for i, (t, p) in enumerate(zip(times, positions)):
+            if i in moves:
+                machine.set_target('goal', moves[i])
+            outputs += machine.update(t, p)
+        return [o for o in outputs if isinstance(o, Segment)]
+
+    rest, reach = feed({10: [0.6, 0.1, -0.2]})[:2]
+    assert reach.valid and reach.reason == 'speed_below'
+    assert_array_equal(reach.conditions[2:], [0.6, 0.1])
+    # Set again to the same point: no move.
+    assert feed({10: [0.6, 0.1, -0.2], 200: [0.6, 0.1, -0.2]})[1].valid
+    # A jump during the reach: not a demonstration, and the conditions have the new target.
+    rest, reach = feed({10: [0.6, 0.1, -0.2], 200: [0.6, -0.1, -0.2]})[:2]
+    assert rest.valid and not reach.valid
+    assert reach.reason == 'speed_below+target_moved:goal'
+    assert_array_equal(reach.conditions[2:], [0.6, -0.1])
+    # A move after the rest's boundary sample but before it was known (the hold) belongs to
+    # the reach: the rest keeps the old target, the reach is spoiled.
+    boundary = rest.end_sample
+    rest, reach = feed({10: [0.6, 0.1, -0.2], boundary + 5: [0.6, -0.1, -0.2]})[:2]
+    assert rest.end_sample == boundary and rest.valid
+    assert_array_equal(rest.conditions[2:], [0.6, 0.1])
+    assert not reach.valid
+    # The same online as offline, where targets come as (time, name, point).
+    offline = segment_recording(spec, times, positions, synchronise=False, targets=[
+        (times[10], 'goal', [0.6, 0.1, -0.2]), (times[boundary + 5], 'goal', [0.6, -0.1, -0.2])])
+    assert [(s.end_sample, s.valid) for s in offline[:2]] == [(boundary, True),
+                                                               (reach.end_sample, False)]
+    with pytest.raises(SampleError, match=r'targets\[0\]: expected \(time, name, point\)'):
+        segment_recording(spec, times, positions, synchronise=False, targets=[(0.1, 'goal')])
+
+
+@pytest.fixture(scope='module')
+def reaching():
+    from motion_model.sim.reaching import ReachingDemonstrator
+    return ReachingDemonstrator(seed=3).reach(15)
+
+
+def test_reaching_online_and_offline_identical_and_at_the_ground_truth(reaching):
+    spec = TaskSpec.load(REACHING_FILE)
+    targets = [(t, 'goal', p) for t, p in reaching.targets]
+    offline = segment_recording(spec, reaching.times, reaching.positions, targets=targets)
+    # Online, as a node does: a target message before the first pose stamped at or after it.
+    machine = PhaseStateMachine(spec)
+    online = []
+    pending = list(targets)
+    for t, p in zip(reaching.times, reaching.positions):
+        while pending and pending[0][0] <= t + 1e-9:
+            machine.set_target('goal', pending.pop(0)[2])
+        online += [o for o in machine.update(t, p) if isinstance(o, Segment)]
+    assert len(online) == len(offline) == len(reaching.truth) == 60
+    for a, b in zip(online, offline):
+        assert (a.phase, a.index, a.reason, a.valid, a.start_sample, a.end_sample) == \
+            (b.phase, b.index, b.reason, b.valid, b.start_sample, b.end_sample)
+        assert_array_equal(a.positions, b.positions)
+        assert_array_equal(a.conditions, b.conditions)
+    for segment, truth in zip(offline, reaching.truth):
+        assert segment.phase == truth.phase
+        assert abs(segment.start_sample - truth.start_sample) <= 4, (segment, truth)
+        assert abs(segment.end_sample - truth.end_sample) <= 4, (segment, truth)
+    # Exactly the reaches whose target jumped are not demonstrations.
+    spoiled = [s.index // 4 for s in offline if s.phase == 'reach' and not s.valid]
+    assert spoiled == [t.trial for t in reaching.trials if t.jumped] and spoiled
+    assert all(s.valid for s in offline if s.phase != 'reach')
+
+
+def test_synchronising_keeps_only_a_window_of_samples():
+    spec = TaskSpec.load(REACHING_FILE)
+    machine = PhaseStateMachine(spec)
+    rng = np.random.default_rng(0)
+    for i in range(int(60 * RATE)):      # a minute at rest, never synchronised
+        machine.update(i * DT, [0.3, 0.0, -0.2] + rng.normal(0.0, 0.0005, 3))
+    assert machine.state == 'synchronising'
+    assert len(machine._samples) <= spec.filter_spec.window_s * RATE + 2

@@ -334,3 +334,43 @@ def test_messages_serialized_by_ros_decode_with_the_bag_typestore():
     pose.pose.position.y = -1.5
     assert bag.typestore().deserialize_cdr(serialize_message(pose),
                                            bag.POSE_TYPE).pose.position.y == -1.5
+
+
+@pytest.mark.parametrize('storage', STORAGES)
+def test_orientations_and_target_messages_round_trip(tmp_path, storage):
+    times, positions, events = _recording()
+    rng = np.random.default_rng(1)
+    quaternions = rng.normal(size=(times.size, 4))
+    quaternions /= np.linalg.norm(quaternions, axis=1, keepdims=True)
+    targets = [(times[50], [0.6, 0.1, -0.1]), (times[80] + 1e-4, [0.6, -0.05, -0.1])]
+    path = bag.write_recording(tmp_path / 'reach', times, positions, events, storage=storage,
+                               orientations=quaternions, targets=targets)
+    assert bag.list_topics(path)['/target'] == bag.TARGET_TYPE
+    rec = bag.read_recording(path, target_topics=['target'])
+    np.testing.assert_array_equal(rec.orientations, quaternions)
+    assert [(t.topic, t.point.tolist()) for t in rec.targets] == [
+        ('/target', [0.6, 0.1, -0.1]), ('/target', [0.6, -0.05, -0.1])]
+    assert rec.targets[1].time == pytest.approx(times[80] + 1e-4 - 12.0, abs=1e-9)
+    assert rec.events_topic == '/events'
+    # Read without asking for them, the targets are left alone; without orientations given,
+    # the identity is written.
+    assert bag.read_recording(path).targets == ()
+    plain = bag.read_recording(bag.write_recording(tmp_path / 'plain', times, positions))
+    np.testing.assert_array_equal(plain.orientations, np.tile([0.0, 0.0, 0.0, 1.0],
+                                                              (times.size, 1)))
+    assert '/target' not in bag.list_topics(tmp_path / 'plain')
+    with pytest.raises(bag.TopicNotFoundError, match="no topic 'target' "
+                       r'\(geometry_msgs/msg/PointStamped\)'):
+        bag.read_recording(tmp_path / 'plain', target_topics=['target'])
+
+
+def test_writer_rejects_bad_orientations_and_targets(tmp_path):
+    times, positions, _ = _recording(n=10)
+    with pytest.raises(bag.BagError, match=r'expected finite orientations \(10, 4\)'):
+        bag.write_recording(tmp_path / 'a', times, positions, orientations=np.ones((10, 3)))
+    with pytest.raises(bag.BagError, match='unit quaternions'):
+        bag.write_recording(tmp_path / 'b', times, positions, orientations=np.ones((10, 4)))
+    with pytest.raises(bag.BagError, match='target 0: expected 2'):
+        bag.write_recording(tmp_path / 'c', times, positions, targets=[(13.0, [0.1])])
+    with pytest.raises(bag.BagError, match='target times must be >= 0'):
+        bag.write_recording(tmp_path / 'd', times, positions, targets=[(-1.0, [0.1, 0, 0])])

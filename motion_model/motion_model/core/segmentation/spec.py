@@ -194,12 +194,14 @@ class SpeedAbove(Criterion):
     """
     Fires once the filtered speed has stayed above ``threshold`` [m/s] for ``hold_s`` [s].
 
-    Movement onset, as reaching studies detect it. The boundary is the first sample of that
-    stretch, so a hold makes the criterion fire ``hold_s`` after the sample it ends the phase
-    on: the phase state machine then ends the phase there, and the samples after it begin the
-    next phase. Online the boundary is thus known ``hold_s`` late, and offline it is the same
-    sample. The threshold is absolute: a fraction of the movement's peak speed cannot be known
-    at its onset, when the peak is still to come.
+    Movement onset, as reaching studies detect it. The speed is the filter's at the middle of
+    its window (half a window back: a symmetric estimate, without the overshoot the newest
+    sample's has when the hand stops), and the boundary is the first sample of the stretch, so
+    the criterion fires ``hold_s + window_s / 2`` after the sample it ends the phase on: the
+    phase state machine ends the phase there, and the samples after it begin the next phase.
+    Online the boundary is thus known that much late; offline it is the same sample. The
+    threshold is absolute: a fraction of the movement's peak speed cannot be known at its
+    onset, when the peak is still to come.
 
     Attributes
     ----------
@@ -223,8 +225,8 @@ class SpeedBelow(Criterion):
     """
     Fires once the filtered speed has stayed below a threshold for ``hold_s`` [s].
 
-    Movement offset. The threshold is ``threshold`` [m/s], or ``peak_fraction`` of the running
-    peak speed of the phase (the highest speed since the phase began, which is known at every
+    Movement offset, judged as :class:`SpeedAbove` judges the onset. The threshold is
+    ``threshold`` [m/s], or ``peak_fraction`` of the running peak speed of the phase (the highest speed since the phase began, which is known at every
     sample, so the criterion is causal), or with both the higher of the two (an absolute floor
     above the noise). It is armed once the running peak has reached ``min_peak`` [m/s], so a
     phase that begins slowly does not end at once. As with :class:`SpeedAbove`, the boundary
@@ -580,8 +582,8 @@ PHASE_KEYS: Tuple[Key, ...] = (
         unit='m'),
     Key('constraints', 'mapping', 'Final-velocity constraint (eq. 9; see `constraints`).'),
     Key('invalid_if_moved', 'target list', 'Declared targets whose move during the phase '
-        'makes its segment no demonstration (reason `target_moved:<target>`): a reach whose '
-        'target jumped was corrected on the way.', default=[]),
+        'makes its segment no demonstration (reason `<criterion>+target_moved:<target>`): a '
+        'reach whose target jumped was corrected on the way.', default=[]),
 )
 #: ``phases[].constraints``.
 CONSTRAINT_KEYS: Tuple[Key, ...] = (
@@ -627,11 +629,12 @@ CRITERION_KEYS: Dict[str, Tuple[Key, ...]] = {
         Key('valid', 'boolean', _VALID_TEXT, default=VelocitySignChange.valid),
     ),
     SpeedAbove.kind: (
-        Key('threshold', 'number', 'Fires once the filtered speed has stayed above this for '
-            'hold_s.', required=True, minimum=0.0, strict=True, unit='m/s'),
+        Key('threshold', 'number', "Fires once the speed (the filter's, at its window's "
+            'middle) has stayed above this for hold_s.', required=True, minimum=0.0,
+            strict=True, unit='m/s'),
         Key('hold_s', 'number', 'How long the speed must stay above; the boundary is the '
-            "hold's first sample (known hold_s later).", default=SpeedAbove.hold_s,
-            minimum=0.0, unit='s'),
+            "hold's first sample (known hold_s + window_s / 2 later).",
+            default=SpeedAbove.hold_s, minimum=0.0, unit='s'),
         Key('components', 'components', 'The coordinates whose velocity norm is the speed; '
             "default: the phase's variables."),
         Key('valid', 'boolean', _VALID_TEXT, default=SpeedAbove.valid),
@@ -646,8 +649,8 @@ CRITERION_KEYS: Dict[str, Tuple[Key, ...]] = {
         Key('min_peak', 'number', 'Armed once the running peak speed has reached this.',
             default=SpeedBelow.min_peak, minimum=0.0, unit='m/s'),
         Key('hold_s', 'number', 'How long the speed must stay below; the boundary is the '
-            "hold's first sample (known hold_s later).", default=SpeedBelow.hold_s,
-            minimum=0.0, unit='s'),
+            "hold's first sample (known hold_s + window_s / 2 later).",
+            default=SpeedBelow.hold_s, minimum=0.0, unit='s'),
         Key('components', 'components', 'The coordinates whose velocity norm is the speed; '
             "default: the phase's variables."),
         Key('valid', 'boolean', _VALID_TEXT, default=SpeedBelow.valid),
