@@ -559,7 +559,7 @@ SPEED_FILTER = {'window_s': 0.1, 'max_acceleration': 20.0}
 
 
 def xyz_path(times, start, end, t0, duration):
-    """A minimum-jerk reach from ``start`` to ``end`` over [t0, t0 + duration]: (m, 3)."""
+    """Return a minimum-jerk reach from ``start`` to ``end`` over [t0, t0 + duration]."""
     s = np.clip((times - t0) / duration, 0.0, 1.0)
     progress = s ** 3 * (10 - 15 * s + 6 * s * s)
     return np.asarray(start) + np.outer(progress, np.subtract(end, start))
@@ -571,7 +571,7 @@ def minimum_jerk_speed(times, distance, t0, duration):
 
 
 def reach_phases(rest_end, reach_end, min_duration_s=0.1):
-    """A task of two phases, 'rest' then 'reach', cut by speed."""
+    """Return a task of two phases, 'rest' then 'reach', cut by speed."""
     data = {'format_version': 1, 'task': 'speed', 'cyclic': False, 'filter': SPEED_FILTER,
             'phases': []}
     for name, end in (('rest', rest_end), ('reach', reach_end)):
@@ -793,8 +793,8 @@ def test_targets_are_read_at_the_boundary_and_their_moves_spoil_a_phase():
     # The same online as offline, where targets come as (time, name, point).
     offline = segment_recording(spec, times, positions, synchronise=False, targets=[
         (times[10], 'goal', [0.6, 0.1, -0.2]), (times[boundary + 5], 'goal', [0.6, -0.1, -0.2])])
-    assert [(s.end_sample, s.valid) for s in offline[:2]] == [(boundary, True),
-                                                               (reach.end_sample, False)]
+    assert [(s.end_sample, s.valid) for s in offline[:2]] == [
+        (boundary, True), (reach.end_sample, False)]
     with pytest.raises(SampleError, match=r'targets\[0\]: expected \(time, name, point\)'):
         segment_recording(spec, times, positions, synchronise=False, targets=[(0.1, 'goal')])
 

@@ -27,7 +27,7 @@ def _jumped(recording):
 
 
 def _speed(recording, trial, rate_hz=2000.0):
-    """The reach's true speed [m/s] on a fine grid from its start to its end."""
+    """Return the reach's true speed [m/s] on a fine grid from its start to its end."""
     t = np.arange(trial.movement_start, trial.movement_end, 1.0 / rate_hz)
     return t, np.linalg.norm(recording.hand(t)[1], axis=1)
 
@@ -195,9 +195,14 @@ def test_tracker_noise_and_glitches(recording):
     size = np.linalg.norm(error[glitched], axis=1)
     assert np.all((size > 0.02) & (size < 0.085))
     assert np.linalg.norm(error[~glitched], axis=1).max() < 0.005
-    flagged = {t.start_sample for t in recording.truth if 'glitch' in t.outliers}
-    assert flagged and all(any(t.start_sample <= g <= t.end_sample for g in recording.glitch_samples)
-                           for t in recording.truth if 'glitch' in t.outliers)
+    flagged = [t for t in recording.truth if 'glitch' in t.outliers]
+    assert flagged
+    for truth in flagged:
+        assert any(truth.start_sample <= g <= truth.end_sample for g in recording.glitch_samples)
+    for truth in recording.truth:
+        if 'glitch' not in truth.outliers:
+            assert not any(truth.start_sample <= g <= truth.end_sample
+                           for g in recording.glitch_samples)
 
 
 def test_the_hand_turns_smoothly_with_the_reach(recording):

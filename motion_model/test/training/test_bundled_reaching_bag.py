@@ -1,5 +1,7 @@
-"""The bundled reaching demonstrations: regenerated from their seed, segmented at the ground
-truth, and they train (`motion-model train` as the docs say)."""
+"""The bundled reaching demonstrations: regenerated, segmented at the ground truth, trained.
+
+`motion-model train` is run on them as docs/training.md says.
+"""
 
 import argparse
 import importlib.util

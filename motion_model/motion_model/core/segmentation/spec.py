@@ -226,11 +226,12 @@ class SpeedBelow(Criterion):
     Fires once the filtered speed has stayed below a threshold for ``hold_s`` [s].
 
     Movement offset, judged as :class:`SpeedAbove` judges the onset. The threshold is
-    ``threshold`` [m/s], or ``peak_fraction`` of the running peak speed of the phase (the highest speed since the phase began, which is known at every
-    sample, so the criterion is causal), or with both the higher of the two (an absolute floor
-    above the noise). It is armed once the running peak has reached ``min_peak`` [m/s], so a
-    phase that begins slowly does not end at once. As with :class:`SpeedAbove`, the boundary
-    is the first sample of the hold.
+    ``threshold`` [m/s], or ``peak_fraction`` of the running peak speed of the phase (the
+    highest speed since the phase began, which is known at every sample, so the criterion is
+    causal), or with both the higher of the two (an absolute floor above the noise). It is
+    armed once the running peak has reached ``min_peak`` [m/s], so a phase that begins slowly
+    does not end at once. As with :class:`SpeedAbove`, the boundary is the first sample of the
+    hold.
 
     Attributes
     ----------
