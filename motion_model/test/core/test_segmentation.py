@@ -657,8 +657,9 @@ def test_bad_target_topics_and_moves_raise_clear_errors(change, message):
 def test_filter_centre_velocity_is_the_middle_samples_and_does_not_overshoot_a_stop():
     spec = FilterSpec(window_s=0.1, max_acceleration=20.0)
     times = np.arange(int(1.5 * RATE)) * DT
+    assert CausalDifferentiator(spec).update(0.0, [0.0, 0.0, 0.0]).centre_time is None
     # Exact for a quadratic, at the window's middle sample.
-    f = CausalDifferentiator(spec)
+    f = CausalDifferentiator(spec, centre=True)
     for t in times[:60]:
         estimate = f.update(t, [0.1 + 0.2 * t + 0.5 * t * t, 0.0, 0.0])
     assert estimate.centre_time == pytest.approx(times[59] - 12 * DT)
@@ -666,7 +667,7 @@ def test_filter_centre_velocity_is_the_middle_samples_and_does_not_overshoot_a_s
     # After a brisk minimum-jerk stop (0.35 m in 0.5 s), the newest sample's speed swings back
     # up by several cm/s; the middle sample's stays below a few mm/s.
     positions = xyz_path(times, [0.3, 0.0, 0.0], [0.65, 0.0, 0.0], 0.2, 0.5)
-    f = CausalDifferentiator(spec)
+    f = CausalDifferentiator(spec, centre=True)
     newest, centre = [], []
     for t, p in zip(times, positions):
         estimate = f.update(t, p)

@@ -75,8 +75,9 @@ class KinematicEstimate(NamedTuple):
     rejected : bool
         This sample was gated as an outlier; the estimate is the previous fit's prediction.
     centre_time : float or None
-        Time of the fitted window's middle sample [s] (None before the first fit): half a
-        window back on a uniform stream; a gated sample repeats the previous fit's.
+        Time of the fitted window's middle sample [s] (None before the first fit, or from a
+        differentiator made without ``centre``): half a window back on a uniform stream; a
+        gated sample repeats the previous fit's.
     centre_velocity : ndarray, shape (3,) or None
         The fit's velocity there [m/s]: symmetric, no overshoot at a stop, less noise.
 
@@ -112,11 +113,15 @@ class CausalDifferentiator:
     ----------
     spec : FilterSpec
         Order, window, outlier gate.
+    centre : bool
+        Also estimate the velocity at the window's middle sample (``centre_time``,
+        ``centre_velocity`` of the estimates; None without), for the speed criteria.
 
     """
 
-    def __init__(self, spec: FilterSpec) -> None:
+    def __init__(self, spec: FilterSpec, centre: bool = False) -> None:
         self.spec = spec
+        self.centre = centre
         self._times: List[float] = []
         self._positions: List[FloatArray] = []
         self._coefficients: Optional[FloatArray] = None   # (order + 1, 3), scaled time
@@ -202,12 +207,13 @@ class CausalDifferentiator:
         coefficients = self._fit(t)
         # At the newest sample (scaled time 0) the derivatives are the low coefficients.
         window = self.spec.window_s
-        middle = self._times[(len(self._times) - 1) // 2]
-        u = (middle - t) / window
-        slope = coefficients[-1] * (len(coefficients) - 1)
-        for power in range(len(coefficients) - 2, 0, -1):
-            slope = slope * u + power * coefficients[power]
-        self._centre = (middle, slope / window)
+        if self.centre:
+            middle = self._times[(len(self._times) - 1) // 2]
+            u = (middle - t) / window
+            # d/dt of sum_k c_k u^k at the middle sample, in one product (it runs per sample).
+            weights = np.array([k * u ** (k - 1) / window
+                                for k in range(1, len(coefficients))])
+            self._centre = (middle, weights @ coefficients[1:])
         return KinematicEstimate(t, coefficients[0].copy(), coefficients[1] / window,
                                  2.0 * coefficients[2] / (window * window), self._ready(t),
                                  False, *self._centre)

@@ -268,7 +268,9 @@ class PhaseStateMachine:
         self.spec = spec
         self._synchronise = synchronise
         self._start_index = 0 if start_phase is None else spec.index(start_phase)
-        self._filter = CausalDifferentiator(spec.filter_spec)
+        # The speed criteria judge the velocity at the filter window's middle.
+        self._filter = CausalDifferentiator(spec.filter_spec, centre=any(
+            isinstance(c, (SpeedAbove, SpeedBelow)) for p in spec.phases for c in p.end))
         self._named_targets = set(spec.targets)
         self.reset()
 
@@ -454,15 +456,20 @@ class PhaseStateMachine:
         if self._pending_start:
             self._begin(sample, outputs)
             return outputs
-        # A phase ended on an earlier sample (a hold) hands the samples after it to the next
-        # phase, which sees them as if they came now.
-        pending: Deque[_Sample] = deque([sample])
-        while pending and self._state != FINISHED:
-            self._step(pending.popleft(), pending, outputs)
+        carried = self._step(sample, outputs)
+        if carried:
+            # A phase ended on an earlier sample (a hold) hands the samples after it to the
+            # next phase, which sees them as if they came now.
+            pending: Deque[_Sample] = deque(carried)
+            while pending and self._state != FINISHED:
+                pending.extendleft(reversed(self._step(pending.popleft(), outputs)))
         return outputs
 
-    def _step(self, sample: _Sample, pending: Deque[_Sample], outputs: List[Output]) -> None:
-        """Run one sample through the current phase's criteria (or the synchronisation)."""
+    def _step(self, sample: _Sample, outputs: List[Output]) -> List[_Sample]:
+        """Run one sample through the current phase's criteria (or the synchronisation).
+
+        Returns the samples after the one a phase just ended on, for the next phase.
+        """
         if self._state == SYNCHRONISING:
             phase = self.spec.phases[-1]
             self._samples.append(sample)
@@ -470,21 +477,20 @@ class PhaseStateMachine:
             fired = self._fired(phase, sample, elapsed, sample.events, synchronising=True)
             if fired is None:
                 self._forget_synchronising()
-                return
+                return []
             at = fired[1]
             carried = [s for s in self._samples if s.number > at.number]
             self._phase_index = self._start_index
             self._state = RUNNING
             self._begin(at, outputs)
-            pending.extendleft(reversed(carried))
-            return
+            return carried
         self._samples.append(sample)
         phase = self.spec.phases[self._phase_index]
         self._phase_events |= sample.events
         fired = self._fired(phase, sample, sample.time - self._start_time,
                             self._phase_events, synchronising=False)
         if fired is None:
-            return
+            return []
         criterion, at = fired
         carried = [s for s in self._samples if s.number > at.number]
         if carried:
@@ -493,9 +499,9 @@ class PhaseStateMachine:
         if self._phase_index + 1 < len(self.spec.phases) or self.spec.cyclic:
             self._phase_index = (self._phase_index + 1) % len(self.spec.phases)
             self._begin(at, outputs)
-            pending.extendleft(reversed(carried))
-        else:
-            self._state = FINISHED
+            return carried
+        self._state = FINISHED
+        return []
 
     def _forget_synchronising(self) -> None:
         """Keep only the samples an open hold may still end the synchronisation on.
