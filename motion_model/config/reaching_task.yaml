@@ -25,9 +25,9 @@ topics:
 # last 100 ms (25 samples at 240 Hz), twice the juggling task's window. The speed criteria take
 # its velocity at the window's middle sample, 50 ms back (symmetric: no overshoot when the hand
 # stops): at rest, tracker noise and tremor leave 0.006 m/s of speed there (median; at most
-# 0.021 m/s on seeds 1-3). The newest sample's velocity would leave 0.022 m/s (at most
-# 0.06 m/s) and overshoot by up to 0.1 m/s after a brisk stop, which the offset would take for
-# motion: those boundaries came up to 42 samples late.
+# 0.02 m/s on seeds 1-3). The newest sample's velocity would leave 0.022 m/s (at most
+# 0.074 m/s) and overshoot by up to 0.1 m/s after a brisk stop, which the offset takes for
+# motion: with it, and the same thresholds, offsets came up to 103 samples (0.43 s) late.
 filter:
   method: local_polynomial
   order: 2                   # polynomial order, 2 or 3
@@ -44,7 +44,7 @@ targets:
 
 phases:
   # Rest: the hand holds still at home (tremor, a slow drift) until it moves off towards the
-  # target. Onset: the speed above 0.05 m/s (2.4 times the rest's largest speed) for 50 ms;
+  # target. Onset: the speed above 0.05 m/s (2.5 times the rest's largest speed) for 50 ms;
   # the boundary is the first of those samples, known 100 ms later (the window's half and the
   # hold). An absolute threshold: at the onset the reach's peak is still to come. On seeds
   # 1-3 the onsets are within 4 samples (17 ms) of where the true speed passes 5 % of its
@@ -62,7 +62,7 @@ phases:
 
   # Reach: from home to the target. Offset: the speed below 5 % of the reach's running peak
   # (its highest speed so far: known at every sample, and past its peak that is the peak),
-  # and below 0.03 m/s in any case (a floor above the rest's 0.021 m/s), for 50 ms; armed
+  # and below 0.03 m/s in any case (a floor above the rest's 0.02 m/s), for 50 ms; armed
   # once the reach has been faster than 0.2 m/s (a reach peaks at 0.5 m/s or more). On seeds
   # 1-3 the offsets are 0-3 samples (at most 13 ms) after the true 5 % point. A reach whose
   # target jumped (the goal moved during it) was corrected on the way: it is kept out of the

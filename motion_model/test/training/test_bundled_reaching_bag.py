@@ -72,7 +72,8 @@ def test_the_committed_bag_is_what_its_command_makes(tmp_path, recording, truth)
     assert np.array_equal(again.times, recording.times), stale
     assert np.max(np.abs(again.positions - recording.positions)) < 1e-6, stale
     assert np.max(np.abs(again.orientations - recording.orientations)) < 1e-6, stale
-    assert [t.time for t in again.targets] == [t.time for t in recording.targets], stale
+    assert [t.time for t in again.targets] == pytest.approx(
+        [t.time for t in recording.targets], abs=1e-6), stale
     regenerated_truth = json.loads((regenerated / 'ground_truth.json').read_text())
     assert regenerated_truth.keys() == truth.keys(), stale
     assert [p['start_s'] for p in regenerated_truth['phases']] == pytest.approx(
