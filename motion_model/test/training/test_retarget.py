@@ -105,3 +105,21 @@ def test_the_task_file_round_trips_and_retargetings_compose(tmp_path):
     bad['retarget'] = {'scale': -1}
     with pytest.raises(TaskSpecError, match='retarget: retarget.scale: expected a number > 0'):
         TaskSpec.from_dict(bad)
+
+
+def test_the_reaching_task_segments_the_same_after_a_retargeting_too():
+    # Speed criteria (onset, offset at a fraction of the running peak, hold times) and the
+    # target topic: the small arm's version of the reaching task cuts the same phases.
+    spec = TaskSpec.load(ROOT / 'motion_model' / 'config' / 'reaching_task.yaml')
+    small = Retarget(scale=0.5, time_scale=0.8, origin=(0.3, 0.0, 0.0), to=(0.2, 0.0, 0.1))
+    recording = load_recordings([ROOT / 'data' / 'reaching_demonstrations'],
+                                pose_topic=spec.pose_topic, events_topic=spec.events_topic,
+                                target_topics=spec.target_topics, progress=False)[0]
+    moved = retargeted_recording(recording, small)
+    before = segment_recording(spec, recording.times, recording.positions, recording.events,
+                               targets=recording.targets)
+    after = segment_recording(retargeted(spec, small), moved.times, moved.positions,
+                              moved.events, targets=moved.targets)
+    assert len(before) == len(after) > 100
+    assert [(s.phase, s.valid, s.reason, s.times.size) for s in before] == \
+        [(s.phase, s.valid, s.reason, s.times.size) for s in after]
