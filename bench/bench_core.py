@@ -98,7 +98,7 @@ def _timings() -> list[Row]:
     hyperplane_ns = median_ns(
         lambda: hyperplane.correct(plan, 0.4, deviation, target_change, row), 3000)
     one_shot_ns = median_ns(
-        lambda: model.replan(plan, 0.4, deviation, target_change, mode='minimal'), 2000)
+        lambda: model.replanner('minimal').correct(plan, 0.4, deviation, target_change), 2000)
     stats_ns = median_ns(lambda: model_statistics(model), repeat=5, warmup=1)
     shape = '60 demos x 200 samples x 3 vars, N=20'
     return [
@@ -118,7 +118,7 @@ def _timings() -> list[Row]:
             '< 100'),
         Row('speed', 'replan: hyperplane + keep velocity (Replanner)', hyperplane_ns * us, 'us',
             '< 100'),
-        Row('speed', 'replan: one-shot PhaseModel.replan (minimal)', one_shot_ns * us, 'us',
+        Row('speed', 'replan: a new Replanner per call (minimal)', one_shot_ns * us, 'us',
             '< 100', note='builds the Replanner every call'),
         Row('speed', 'statistics report of the fit above', stats_ns * ms, 'ms',
             note='66 OLS + Lilliefors + jackknife'),

@@ -17,7 +17,7 @@ from .errors import (ConditionError, ConstraintError, DemonstrationError, Durati
                      InputError, ModelError, ModelFileError, NotFittedError, ReplanError)
 from .phase_model import boundary_conditions, Demonstration, PhaseModel, TrainingSummary
 from .regression import augment, check_conditions, fit_regression, loo_scores, RegressionFit
-from .replanning import replan, REPLAN_MODES, Replanner, ReplanResult, samples_from, splice
+from .replanning import REPLAN_MODES, Replanner, ReplanResult, samples_from, splice
 from .task_model import FORMAT_VERSION, TaskModel
 from .trajectory import sample_times, Trajectory
 
@@ -56,7 +56,6 @@ __all__ = [
     'constrain_final_velocity',
     'ConstraintResult',
     'final_velocity_rows',
-    'replan',
     'Replanner',
     'ReplanResult',
     'REPLAN_MODES',

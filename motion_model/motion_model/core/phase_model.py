@@ -23,7 +23,7 @@ from .errors import ConditionError, DemonstrationError, DurationError, InputErro
 from .regression import (check_conditions, fit_regression, Predictive, resolve_ridge,
                          RidgeSetting)
 from .regression import residual_factor as regression_residual_factor
-from .replanning import DEFAULT_REPLAN_MODE, Replanner, ReplanResult
+from .replanning import DEFAULT_REPLAN_MODE, Replanner
 from .trajectory import sample_times, Trajectory
 
 __all__ = ['PhaseModel', 'Prediction', 'band_factor', 'TrainingSummary', 'Demonstration',
@@ -882,7 +882,10 @@ class PhaseModel:
     def replanner(self, mode: str = DEFAULT_REPLAN_MODE, keep_velocity: bool = True,
                   free: Optional[Sequence[str]] = None,
                   final_velocity: Sequence[str] = (), energy_order: int = 2) -> Replanner:
-        """Make a :class:`Replanner` for this phase, to correct plans repeatedly and fast.
+        """Return this phase's :class:`Replanner` (eq. 10): the one way into replanning.
+
+        Build it once and call its :meth:`~replanning.Replanner.correct` for every correction;
+        it caches what does not depend on tau_1.
 
         Parameters
         ----------
@@ -892,7 +895,8 @@ class PhaseModel:
         keep_velocity : bool
             Keep the velocity at tau_1 unchanged (default True).
         free : sequence of str, optional
-            Conditions the hyperplane mode may change (default all).
+            Conditions the hyperplane mode may change, by name, as
+            :meth:`constrain_final_velocity` takes them (default all).
         final_velocity : sequence of str
             Variables whose velocity at tau = 1 a correction keeps (those the task constrains).
         energy_order : int
@@ -902,59 +906,8 @@ class PhaseModel:
         -------
         Replanner
         """
-        names = self.condition_names
-        indices = None
-        if free is not None:
-            unknown = [f for f in free if f not in names]
-            if unknown:
-                raise ConditionError(f"phase '{self.name}': unknown free condition(s) {unknown}; "
-                                     f'the conditions are {names}')
-            indices = [names.index(f) for f in free]
-        variables = self.variable_names
-        unknown_vars = [v for v in final_velocity if v not in variables]
-        if unknown_vars:
-            raise InputError(f"phase '{self.name}': unknown variable(s) {unknown_vars} in "
-                             f'final_velocity; the variables are {variables}')
-        return Replanner(self.n_harmonics, len(variables), mode, keep_velocity, self._map(),
-                         indices, [variables.index(v) for v in final_velocity], energy_order)
-
-    def replan(self, coefficients: ArrayLike, tau1: float,
-               state_deviation: Optional[ArrayLike] = None,
-               target_change: Optional[ArrayLike] = None,
-               conditions: Optional[ArrayLike] = None, mode: str = DEFAULT_REPLAN_MODE,
-               keep_velocity: bool = True,
-               free: Optional[Sequence[str]] = None,
-               final_velocity: Sequence[str] = ()) -> ReplanResult:
-        """Correct a plan at tau_1 (eq. 10); see :class:`replanning.Replanner`.
-
-        Parameters
-        ----------
-        coefficients : array_like, shape (N + 2, d)
-            The plan being executed.
-        tau1 : float
-            0 <= tau_1 < 1.
-        state_deviation : array_like, shape (d,), optional
-            Actual minus planned position at tau_1 [u].
-        target_change : array_like, shape (d,), optional
-            New end minus planned end [u].
-        conditions : array_like, shape (q,), optional
-            Conditions of the plan (reported back corrected).
-        mode : {'smooth', 'minimal', 'hyperplane'}
-            See :meth:`replanner`.
-        keep_velocity : bool
-            Keep the velocity at tau_1 unchanged (default True).
-        free : sequence of str, optional
-            Free conditions of the hyperplane mode (default all).
-        final_velocity : sequence of str
-            Variables whose final velocity is kept.
-
-        Returns
-        -------
-        ReplanResult
-        """
-        q = None if conditions is None else self._conditions(conditions)
-        return self.replanner(mode, keep_velocity, free, final_velocity).correct(
-            coefficients, tau1, state_deviation, target_change, q)
+        return Replanner(self._map(), self.variable_names, self.condition_names, mode,
+                         keep_velocity, free, final_velocity, energy_order, self.name)
 
     def __repr__(self) -> str:
         """Summarise the model in one line."""

@@ -26,7 +26,11 @@ Every mode can also keep the final velocity of chosen variables (``final_velocit
 a task constrains, e.g. the toss's release velocity), with the row ``Phi'(1)`` and a zero
 change.
 
-The hot path uses numpy only and precomputes what does not depend on tau_1 (:class:`Replanner`).
+The one way in is :meth:`~motion_model.core.phase_model.PhaseModel.replanner`: it returns the
+phase's :class:`Replanner`, which takes the free conditions and the kept final velocities by
+name (as :meth:`~motion_model.core.phase_model.PhaseModel.constrain_final_velocity` and the
+GenerateTrajectory request do), and whose :meth:`Replanner.correct` is the correction.
+The hot path uses numpy only and precomputes what does not depend on tau_1.
 """
 
 from typing import NamedTuple, Optional, Sequence
@@ -36,10 +40,10 @@ from numpy.typing import ArrayLike, NDArray
 
 from .basis import derivative_gram, evaluate
 from .coefficient_map import CoefficientMap
-from .errors import ReplanError
+from .errors import ConditionError, InputError, ReplanError
 from .trajectory import Trajectory
 
-__all__ = ['REPLAN_MODES', 'DEFAULT_REPLAN_MODE', 'ReplanResult', 'Replanner', 'replan',
+__all__ = ['REPLAN_MODES', 'DEFAULT_REPLAN_MODE', 'ReplanResult', 'Replanner',
            'smooth_correction', 'splice', 'samples_from']
 
 FloatArray = NDArray[np.float64]
@@ -202,46 +206,73 @@ def _end_slope_row(n_harmonics: int) -> FloatArray:
 class Replanner:
     """Corrections of one phase's coefficients, with everything independent of tau_1 cached.
 
+    Made by :meth:`~motion_model.core.phase_model.PhaseModel.replanner`, which passes its
+    phase's map and names.  Conditions and variables are named, never indexed.
+
     Parameters
     ----------
-    n_harmonics : int
-        N.
-    n_variables : int
-        d.
+    cmap : CoefficientMap
+        The phase's condition -> coefficient map (N and d; the hyperplane mode's F).
+    variable_names : sequence of str, length d
+        The phase's variables.
+    condition_names : sequence of str, length q
+        The phase's conditions, in the order of a conditions row.
     mode : {'smooth', 'minimal', 'hyperplane'}
         Default :data:`DEFAULT_REPLAN_MODE`.
     keep_velocity : bool
         Keep the velocity at tau_1 unchanged (default True).
-    cmap : CoefficientMap, optional
-        The condition -> coefficient map; required for ``'hyperplane'``.
-    free : sequence of int, optional
-        Indices of the conditions the hyperplane mode may change (default all: the past is
-        frozen, so even a ``start.`` condition only reshapes the remaining curve).
-    final_velocity : sequence of int
+    free : sequence of str, optional
+        Conditions the hyperplane mode may change (default all: the past is frozen, so even a
+        ``start.`` condition only reshapes the remaining curve).
+    final_velocity : sequence of str
         Variables whose velocity at tau = 1 the correction keeps (those the task constrains).
     energy_order : int
         The smooth mode's energy: 2 acceleration (default), 3 jerk.
+    phase : str
+        The phase's name, for the messages.
+
+    Raises
+    ------
+    ReplanError
+        On an unknown mode or energy order, or a hyperplane mode without a free condition.
+    ConditionError
+        On an unknown free condition.
+    InputError
+        On an unknown final-velocity variable.
     """
 
-    def __init__(self, n_harmonics: int, n_variables: int, mode: str = DEFAULT_REPLAN_MODE,
-                 keep_velocity: bool = True, cmap: Optional[CoefficientMap] = None,
-                 free: Optional[Sequence[int]] = None, final_velocity: Sequence[int] = (),
-                 energy_order: int = 2) -> None:
+    def __init__(self, cmap: CoefficientMap, variable_names: Sequence[str],
+                 condition_names: Sequence[str], mode: str = DEFAULT_REPLAN_MODE,
+                 keep_velocity: bool = True, free: Optional[Sequence[str]] = None,
+                 final_velocity: Sequence[str] = (), energy_order: int = 2,
+                 phase: str = '') -> None:
         if mode not in REPLAN_MODES:
             raise ReplanError(f'replanning mode must be one of {REPLAN_MODES}, got {mode!r}')
         if energy_order not in (2, 3):
             raise ReplanError(f'energy_order must be 2 (acceleration) or 3 (jerk), got '
                               f'{energy_order!r}')
+        variables, names = tuple(variable_names), tuple(condition_names)
+        if len(variables) != cmap.n_variables or len(names) != cmap.n_conditions:
+            raise ReplanError(f'{len(variables)} variables and {len(names)} conditions named, '
+                              f'the regression has {cmap.n_variables} and {cmap.n_conditions}')
+        where = f"phase '{phase}': " if phase else ''
+        unknown_vars = [v for v in final_velocity if v not in variables]
+        if unknown_vars:
+            raise InputError(f'{where}unknown variable(s) {unknown_vars} in final_velocity; '
+                             f'the variables are {variables}')
+        if free is not None:
+            unknown = [f for f in free if f not in names]
+            if unknown:
+                raise ConditionError(f'{where}unknown free condition(s) {unknown}; the '
+                                     f'conditions are {names}')
         self.mode = mode
         self.keep_velocity = bool(keep_velocity)
-        self.n_harmonics = int(n_harmonics)
-        self.n_variables = int(n_variables)
+        self.n_harmonics = cmap.n_harmonics
+        self.n_variables = cmap.n_variables
         self.energy_order = int(energy_order)
-        ends = sorted({int(j) for j in final_velocity})
-        if any(j < 0 or j >= self.n_variables for j in ends):
-            raise ReplanError(f'final_velocity variables {ends} out of range for '
-                              f'{self.n_variables} variables')
-        #: Variables whose final velocity is kept.
+        self._condition_names = names
+        ends = sorted({variables.index(v) for v in final_velocity})
+        #: Variables whose final velocity is kept, by index.
         self.final_velocity: tuple[int, ...] = tuple(ends)
         self._omega = np.pi * np.arange(1, self.n_harmonics + 1, dtype=float)
         self._n_rows = 3 if self.keep_velocity else 2
@@ -262,11 +293,8 @@ class Replanner:
         self._f_free: Optional[FloatArray] = None
         self._f_flat: FloatArray = np.zeros((0, 0))
         if mode == 'hyperplane':
-            if cmap is None:
-                raise ReplanError("replanning mode 'hyperplane' needs the phase's regression")
-            if cmap.n_harmonics != self.n_harmonics or cmap.n_variables != self.n_variables:
-                raise ReplanError('the regression does not match n_harmonics and n_variables')
-            idx = np.arange(cmap.n_conditions) if free is None else np.asarray(free, dtype=int)
+            idx = np.arange(cmap.n_conditions) if free is None else np.array(
+                [names.index(f) for f in free], dtype=int)
             if idx.size == 0:
                 raise ReplanError("replanning mode 'hyperplane' needs at least one free condition")
             self._free = idx
@@ -326,6 +354,13 @@ class Replanner:
         Returns
         -------
         ReplanResult
+
+        Raises
+        ------
+        ReplanError
+            On coefficients, a tau_1 or changes of the wrong shape or value.
+        ConditionError
+            On conditions of the wrong count or not finite.
         """
         p = np.asarray(coefficients, dtype=float)
         n, d = self.n_harmonics, self.n_variables
@@ -346,7 +381,8 @@ class Replanner:
                 raise ReplanError(f'{label} contains NaN or inf')
             rhs[row] = v
         rows = self._basis_rows(t1)
-        q_new = None if conditions is None else np.array(conditions, dtype=float)
+        q_new = (None if conditions is None
+                 else self._cmap.check(conditions, self._condition_names))
         miss = 0.0
         if self._f_free is None or self._free is None:
             if self.mode == 'minimal' and not self.final_velocity:
@@ -381,53 +417,11 @@ class Replanner:
             if q_new is not None:
                 q_new[free] += delta_q
         new_p = p + delta
-        if q_new is not None and conditions is not None and self._cmap is not None:
+        if q_new is not None and conditions is not None:
             planned = np.asarray(conditions, dtype=float)
             for j, e in self._cmap.ends.items():
                 q_new[e] = planned[e] + rhs[1, j]
         return ReplanResult(new_p, q_new, t1, self.mode, miss)
-
-
-def replan(coefficients: ArrayLike, tau1: float, state_deviation: Optional[ArrayLike] = None,
-           target_change: Optional[ArrayLike] = None, mode: str = DEFAULT_REPLAN_MODE,
-           keep_velocity: bool = True, cmap: Optional[CoefficientMap] = None,
-           conditions: Optional[ArrayLike] = None,
-           free: Optional[Sequence[int]] = None,
-           final_velocity: Sequence[int] = ()) -> ReplanResult:
-    """Correct coefficients at tau_1 (eq. 10); a one-shot :class:`Replanner`.
-
-    Parameters
-    ----------
-    coefficients : array_like, shape (N + 2, d)
-        The plan being executed.
-    tau1 : float
-        0 <= tau_1 < 1.
-    state_deviation, target_change : array_like, shape (d,), optional
-        Actual minus planned state at tau_1, new minus planned end [u].
-    mode : {'smooth', 'minimal', 'hyperplane'}
-        Least acceleration energy of the change (default), minimum-norm change of P, or a
-        change of the free conditions on the hyperplane.
-    keep_velocity : bool
-        Keep the velocity at tau_1 (default True).
-    cmap : CoefficientMap, optional
-        Needed for ``'hyperplane'``.
-    conditions : array_like, shape (q,), optional
-        Conditions of the plan.
-    free : sequence of int, optional
-        Free condition indices for ``'hyperplane'`` (default all).
-    final_velocity : sequence of int
-        Variables whose final velocity is kept.
-
-    Returns
-    -------
-    ReplanResult
-    """
-    p = np.asarray(coefficients, dtype=float)
-    if p.ndim != 2 or p.shape[0] < 2:
-        raise ReplanError(f'coefficients must have shape (N + 2, d), got {p.shape}')
-    planner = Replanner(p.shape[0] - 2, p.shape[1], mode, keep_velocity, cmap, free,
-                        final_velocity)
-    return planner.correct(p, tau1, state_deviation, target_change, conditions)
 
 
 def samples_from(coefficients: ArrayLike, duration: float, times: ArrayLike,

@@ -68,7 +68,7 @@ def handoff(p, duration, p_new, duration_new, tau1):
 
 @pytest.mark.parametrize('tau1', [0.0, 0.4, 0.8])
 def test_retime_meets_the_limits_and_keeps_the_hand_off(model, tau1):
-    p = model.replan(model.coefficients(Q), tau1, None, [0.08, -0.1]).coefficients
+    p = model.replanner().correct(model.coefficients(Q), tau1, None, [0.08, -0.1]).coefficients
     before = peaks(p, DURATION, tau1)
     limits = Limits(math.inf, 0.5 * before.acceleration_norm)
     assert not within_limits(p, DURATION, limits, tau1)
@@ -111,7 +111,7 @@ def test_per_variable_limits(model):
 def test_a_deadline_keeps_the_feasible_share_of_a_correction(model):
     base = model.coefficients(Q)
     tau1 = 0.5
-    moved = model.replan(base, tau1, None, [0.15, 0.0]).coefficients
+    moved = model.replanner().correct(base, tau1, None, [0.15, 0.0]).coefficients
     low = peaks(base, DURATION, tau1).acceleration_norm
     high = peaks(moved, DURATION, tau1).acceleration_norm
     assert high > 1.1 * low

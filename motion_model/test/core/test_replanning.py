@@ -2,8 +2,8 @@
 
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from motion_model.core import (basis, basis_derivative, evaluate, PhaseModel, replan,
-                               REPLAN_MODES, ReplanError, Replanner, samples_from, splice)
+from motion_model.core import (basis, basis_derivative, ConditionError, evaluate, InputError,
+                               PhaseModel, REPLAN_MODES, ReplanError, samples_from, splice)
 from motion_model.core.basis import basis_all, basis_higher_derivative, derivative_gram
 from motion_model.core.replanning import DEFAULT_REPLAN_MODE, smooth_correction
 import numpy as np
@@ -46,7 +46,7 @@ def test_passes_through_the_new_state_and_target(model, mode, keep_velocity):
     tau1 = 0.37
     dy = np.array([0.012, -0.02])
     dyf = np.array([-0.05, 0.03])
-    res = model.replan(p, tau1, dy, dyf, conditions=Q, mode=mode, keep_velocity=keep_velocity)
+    res = model.replanner(mode, keep_velocity).correct(p, tau1, dy, dyf, Q)
     y_old, v_old = state(p, tau1)
     y_new, v_new = state(res.coefficients, tau1)
     assert_allclose(y_new, y_old + dy, atol=1e-12)
@@ -62,7 +62,7 @@ def test_passes_through_the_new_state_and_target(model, mode, keep_velocity):
 def test_minimal_mode_is_the_minimum_norm_change_per_variable(model):
     p = model.coefficients(Q)
     tau1, dy, dyf = 0.5, np.array([0.01, 0.0]), np.array([0.0, -0.04])
-    res = replan(p, tau1, dy, dyf, mode='minimal', keep_velocity=False)
+    res = model.replanner('minimal', keep_velocity=False).correct(p, tau1, dy, dyf)
     a = np.vstack([basis(tau1, 6), basis(1.0, 6)])          # [Phi(tau1) Phi(1)]^T, eq. 10
     assert_allclose(res.coefficients - p, np.linalg.pinv(a) @ np.vstack([dy, dyf]), atol=1e-14)
     assert res.hyperplane_residual == 0.0 and res.conditions is None
@@ -71,16 +71,16 @@ def test_minimal_mode_is_the_minimum_norm_change_per_variable(model):
 def test_hyperplane_mode_moves_along_the_regression(model):
     p = model.coefficients(Q)
     # Four free conditions, four rows (2 variables x state and target): met on the hyperplane.
-    res = model.replan(p, 0.4, [0.01, -0.01], [0.02, 0.03], conditions=Q, mode='hyperplane',
-                       keep_velocity=False)
+    res = model.replanner('hyperplane', keep_velocity=False).correct(
+        p, 0.4, [0.01, -0.01], [0.02, 0.03], Q)
     assert res.hyperplane_residual <= 1e-12
     assert_allclose(res.coefficients, model.coefficients(res.conditions), atol=1e-12)
 
 
 def test_hyperplane_mode_falls_back_to_exactness_and_reports_the_miss(model):
     p = model.coefficients(Q)
-    res = model.replan(p, 0.4, [0.01, -0.01], [0.02, 0.03], conditions=Q, mode='hyperplane',
-                       free=('end.x', 'end.z'))
+    res = model.replanner('hyperplane', free=('end.x', 'end.z')).correct(
+        p, 0.4, [0.01, -0.01], [0.02, 0.03], Q)
     assert res.hyperplane_residual > 1e-6
     assert_allclose(state(res.coefficients, 0.4)[0], state(p, 0.4)[0] + [0.01, -0.01],
                     atol=1e-12)
@@ -90,7 +90,7 @@ def test_hyperplane_mode_falls_back_to_exactness_and_reports_the_miss(model):
 def test_splice_leaves_earlier_samples_bit_identical(model):
     traj = model.generate(Q, DURATION, rate_hz=200.0)
     tau1 = 0.41
-    res = model.replan(traj.coefficients, tau1, [0.02, 0.01], [0.05, -0.02], conditions=Q)
+    res = model.replanner().correct(traj.coefficients, tau1, [0.02, 0.01], [0.05, -0.02], Q)
     new = splice(traj, res)
     first = int(np.searchsorted(traj.time, tau1 * DURATION))
     assert first > 0
@@ -105,7 +105,7 @@ def test_splice_leaves_earlier_samples_bit_identical(model):
     # Target change only (no deviation), replanned at a sample: the hand-off sample keeps the
     # planned position and velocity, and later steps are bounded by the accelerations.
     k = 82
-    res2 = model.replan(traj.coefficients, traj.tau[k], None, [0.05, -0.02], conditions=Q)
+    res2 = model.replanner().correct(traj.coefficients, traj.tau[k], None, [0.05, -0.02], Q)
     new2 = splice(traj, res2)
     assert_allclose(new2.positions[k], traj.positions[k], atol=1e-12)
     assert_allclose(new2.velocities[k], traj.velocities[k], atol=1e-12)
@@ -138,13 +138,14 @@ def test_replanning_invariants(model, tau1, dy, dyf, mode):
     assert_allclose(state(res.coefficients, 1.0)[0], state(p, 1.0)[0] + dyf, atol=scale)
 
 
-def test_replanner_is_reusable_and_matches_the_one_shot(model):
+def test_replanner_is_reusable_and_matches_a_fresh_one(model):
     p = model.coefficients(Q)
-    planner = Replanner(6, 2)
+    planner = model.replanner()
     a = planner.correct(p, 0.3, [0.01, 0.0], [0.0, 0.02])
     b = planner.correct(p, 0.3, [0.01, 0.0], [0.0, 0.02])
     assert_array_equal(a.coefficients, b.coefficients)
-    assert_array_equal(a.coefficients, replan(p, 0.3, [0.01, 0.0], [0.0, 0.02]).coefficients)
+    fresh = model.replanner().correct(p, 0.3, [0.01, 0.0], [0.0, 0.02])
+    assert_array_equal(a.coefficients, fresh.coefficients)
 
 
 @pytest.mark.parametrize('kwargs, match', [
@@ -157,15 +158,36 @@ def test_replanner_is_reusable_and_matches_the_one_shot(model):
 def test_bad_replanning_requests(model, kwargs, match):
     args = {'tau1': 0.5, 'state_deviation': [0.0, 0.0], 'target_change': [0.0, 0.0]}
     args.update(kwargs)
+    mode = args.pop('mode', DEFAULT_REPLAN_MODE)
     with pytest.raises(ReplanError, match=match):
-        replan(model.coefficients(Q), **args)
+        model.replanner(mode).correct(model.coefficients(Q), **args)
 
 
-def test_hyperplane_needs_the_regression(model):
-    with pytest.raises(ReplanError, match='needs the phase'):
-        Replanner(6, 2, mode='hyperplane')
+def test_bad_coefficients_and_conditions(model):
     with pytest.raises(ReplanError, match='coefficients must have shape'):
-        Replanner(6, 2).correct(np.zeros((5, 2)), 0.5)
+        model.replanner().correct(np.zeros((5, 2)), 0.5)
+    with pytest.raises(ConditionError, match=r'expected 4 condition values \(start.x'):
+        model.replanner().correct(model.coefficients(Q), 0.5, conditions=Q[:3])
+    with pytest.raises(ConditionError, match="condition 'end.z' is NaN"):
+        model.replanner().correct(model.coefficients(Q), 0.5, conditions=[*Q[:3], np.nan])
+
+
+def test_free_conditions_and_kept_velocities_are_named(model):
+    # By name, as the final-velocity constraint and GenerateTrajectory take them.
+    with pytest.raises(ConditionError, match=r"phase 'down': unknown free condition\(s\) "
+                       r"\['end.y'\]; the conditions are \('start.x'"):
+        model.replanner('hyperplane', free=['end.x', 'end.y'])
+    with pytest.raises(InputError, match=r"phase 'down': unknown variable\(s\) \['y'\] in "
+                       'final_velocity'):
+        model.replanner(final_velocity=['y'])
+    with pytest.raises(ReplanError, match='needs at least one free condition'):
+        model.replanner('hyperplane', free=[])
+    # Only the named conditions move on the hyperplane (the ends are set to the new target):
+    # freeing start.x leaves start.z where it was.
+    res = model.replanner('hyperplane', free=['start.x']).correct(
+        model.coefficients(Q), 0.4, [0.01, -0.01], [0.0, 0.0], Q)
+    assert res.conditions[1:].tolist() == Q[1:].tolist()
+    assert abs(res.conditions[0] - Q[0]) > 1e-6
 
 
 # -- the smooth mode -------------------------------------------------------------------------
@@ -205,8 +227,8 @@ def _energy(delta, tau1, order=2):
 def test_smooth_is_the_least_acceleration_energy_correction(model):
     p = model.coefficients(Q)
     tau1, dyf = 0.45, np.array([0.05, -0.03])
-    smooth = model.replan(p, tau1, None, dyf, mode='smooth').coefficients - p
-    minimal = model.replan(p, tau1, None, dyf, mode='minimal').coefficients - p
+    smooth = model.replanner('smooth').correct(p, tau1, None, dyf).coefficients - p
+    minimal = model.replanner('minimal').correct(p, tau1, None, dyf).coefficients - p
     best = _energy(smooth, tau1)
     assert best < 0.5 * _energy(minimal, tau1)
     # Brute force: every feasible correction is smooth + a null-space direction of the rows;
@@ -217,14 +239,14 @@ def test_smooth_is_the_least_acceleration_energy_correction(model):
     for _ in range(200):
         step = null @ rng.normal(size=(null.shape[1], 2)) * rng.choice([1e-4, 1e-2, 1.0])
         assert _energy(smooth + step, tau1) >= best * (1.0 - 1e-9)
-    assert model.replan(p, tau1, mode='smooth').coefficients.tobytes() == p.tobytes()
+    assert model.replanner('smooth').correct(p, tau1).coefficients.tobytes() == p.tobytes()
 
 
 @pytest.mark.parametrize('mode', REPLAN_MODES)
 @pytest.mark.parametrize('tau1', [0.0, 0.3, 0.6, 0.8, 0.95])
 def test_every_mode_is_continuous_at_the_hand_off_and_keeps_the_past(model, mode, tau1):
     traj = model.generate(Q, DURATION, rate_hz=200.0)
-    res = model.replan(traj.coefficients, tau1, None, [0.05, -0.1], conditions=Q, mode=mode)
+    res = model.replanner(mode).correct(traj.coefficients, tau1, None, [0.05, -0.1], Q)
     new = splice(traj, res)
     first = int(np.searchsorted(traj.time, tau1 * DURATION))
     for name in ('positions', 'velocities', 'accelerations'):
@@ -240,8 +262,8 @@ def test_every_mode_is_continuous_at_the_hand_off_and_keeps_the_past(model, mode
 @pytest.mark.parametrize('mode', REPLAN_MODES)
 def test_every_mode_keeps_a_constrained_final_velocity(model, mode):
     p = model.coefficients(Q)
-    res = model.replan(p, 0.5, [0.01, 0.0], [0.04, -0.02], conditions=Q, mode=mode,
-                       final_velocity=['z'])
+    res = model.replanner(mode, final_velocity=['z']).correct(
+        p, 0.5, [0.01, 0.0], [0.04, -0.02], Q)
     end_old, end_new = state(p, 1.0)[1], state(res.coefficients, 1.0)[1]
     assert_allclose(end_new[1], end_old[1], atol=1e-11)
     assert abs(end_new[0] - end_old[0]) > 1e-6        # x is free to change its end velocity
@@ -252,14 +274,14 @@ def test_every_mode_keeps_a_constrained_final_velocity(model, mode):
 
 
 def test_smooth_is_the_default_and_jerk_energy_is_available(model):
-    assert DEFAULT_REPLAN_MODE == 'smooth' and Replanner(6, 2).mode == 'smooth'
+    assert DEFAULT_REPLAN_MODE == 'smooth' and model.replanner().mode == 'smooth'
     p = model.coefficients(Q)
     jerk = model.replanner(energy_order=3).correct(p, 0.4, None, [0.05, 0.0]).coefficients - p
     acc = model.replanner().correct(p, 0.4, None, [0.05, 0.0]).coefficients - p
     assert _energy(jerk, 0.4, 3) < _energy(acc, 0.4, 3)
     assert _energy(acc, 0.4, 2) < _energy(jerk, 0.4, 2)
     with pytest.raises(ReplanError, match='energy_order'):
-        Replanner(6, 2, energy_order=4)
+        model.replanner(energy_order=4)
 
 
 def test_smooth_correction_meets_given_slopes():
