@@ -3,8 +3,10 @@ The robot side, ROS-free: URDF kinematics, joint plans within limits, JTC-style 
 
 ``kinematics`` reads a chain from a URDF (pinocchio, imported on first use); ``joint_plan``
 turns a Cartesian plan of the hand into a joint trajectory and checks or retimes it against the
-joint limits; ``interpolation`` checks and follows joint trajectories as ros2_control's
-JointTrajectoryController does. The simulated arm's URDF is ``planar_arm_urdf()``.
+joint limits; ``joint_space`` is the executor's plan check on top of them (which rows are sent,
+the seed, the re-timing verdict, the hold); ``interpolation`` checks and follows joint
+trajectories as ros2_control's JointTrajectoryController does. The simulated arm's URDF is
+``planar_arm_urdf()``.
 """
 
 import pathlib
@@ -16,12 +18,13 @@ from motion_model.robot.interpolation import (JointState, JointTrajectory,
 from motion_model.robot.joint_plan import (check_limits, joint_torques, JointPlan,
                                            require_within, retime, to_joint_trajectory,
                                            Violation)
+from motion_model.robot.joint_space import JointSpace, trajectory_rows
 from motion_model.robot.kinematics import JointLimits, Kinematics
 
 __all__ = ['RobotError', 'ParameterError', 'URDFError', 'ChainError', 'UnreachableError',
            'LimitError', 'TrajectoryError', 'JointLimits', 'Kinematics', 'JointPlan',
            'Violation', 'to_joint_trajectory', 'joint_torques', 'check_limits', 'require_within',
-           'retime',
+           'retime', 'JointSpace', 'trajectory_rows',
            'JointState', 'JointTrajectory', 'JointTrajectoryFollower', 'validate_trajectory',
            'planar_arm_urdf', 'PLANAR_ARM_BASE_LINK', 'PLANAR_ARM_TIP_LINK']
 
