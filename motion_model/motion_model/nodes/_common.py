@@ -1,23 +1,25 @@
-"""What every node shares: message <-> array conversion, QoS profiles and the main loop.
+"""What every node shares: message <-> array conversion, QoS profiles, parameter tables, main loop.
 
 Kept here so each node stays a thin adapter over the ROS-free code.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
+import dataclasses
 import os
 import signal
 import socket
 import threading
 import time
-from typing import Any
+from typing import Any, NamedTuple
 
 from ament_index_python.packages import get_package_share_directory
 
 from diagnostic_msgs.msg import KeyValue
 from geometry_msgs.msg import Point, PointStamped, PoseStamped, TwistStamped, Vector3Stamped
 import numpy as np
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 import rclpy
 from rclpy.context import Context
 from rclpy.executors import Executor, ExternalShutdownException, SingleThreadedExecutor
@@ -29,11 +31,13 @@ from rclpy.signals import SignalHandlerOptions
 from rclpy.task import Future
 
 __all__ = [
-    'LATCHED', 'RELIABLE', 'SENSOR', 'default_executor', 'default_task_file',
-    'diagnostic_values', 'point_msg',
-    'point_stamped',
-    'point_to_array', 'pose_stamped', 'pose_to_array', 'run_node', 'stamp_to_seconds',
-    'twist_stamped', 'twist_to_array', 'vector3_stamped', 'vector3_to_array',
+    'LATCHED', 'PHASE_QOS', 'RELIABLE', 'SENSOR', 'STREAM_IN', 'Param', 'TrajectoryArrays',
+    'chosen', 'declare_parameters', 'default_executor', 'default_task_file',
+    'diagnostic_values', 'duration_to_seconds', 'fed', 'feeding', 'joint_trajectory_arrays',
+    'point_msg',
+    'point_stamped', 'point_to_array', 'pose_stamped', 'pose_to_array', 'run_node',
+    'stamp_to_seconds', 'twist_stamped', 'twist_to_array', 'vector3_stamped',
+    'vector3_to_array',
 ]
 
 SENSOR = qos_profile_sensor_data
@@ -43,11 +47,106 @@ LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
 # Setpoints, targets, events: every message matters, none is old news to a late joiner.
 RELIABLE = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE,
                       durability=DurabilityPolicy.VOLATILE, history=HistoryPolicy.KEEP_LAST)
+# Streams read for their latest sample (hand poses, tracking errors, setpoints): best effort
+# matches reliable and sensor-data publishers alike.
+STREAM_IN = QoSProfile(depth=10, reliability=ReliabilityPolicy.BEST_EFFORT,
+                       history=HistoryPolicy.KEEP_LAST)
+# Phase boundaries (PhaseEvent), published and read alike: nothing lost, the latest few kept
+# for late joiners, so a boundary published before discovery completed still arrives and an END
+# is never overwritten by the START that follows it.
+PHASE_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE,
+                       durability=DurabilityPolicy.TRANSIENT_LOCAL,
+                       history=HistoryPolicy.KEEP_LAST)
 
 
+# ------------------------------------------------------------------------------- parameters
+@dataclasses.dataclass(frozen=True)
+class Param:
+    """One row of a node's parameter table: what the node declares and the docs list.
+
+    Attributes
+    ----------
+    name : str
+        The parameter's name.
+    default : bool, int, float, str or list
+        Its default; its type is the parameter's type.
+    description : str
+        What it does, with its unit.
+    bounds : tuple of (number, number), optional
+        The range it is declared with (inclusive; floating or integer as the default).
+    read_only : bool
+        Taken at start only: a change needs a restart.
+    choices : tuple of str
+        The values a string parameter may take (checked by :func:`chosen`).
+    feeds : str
+        The settings object whose field of the same name it sets (``'ExecutorConfig'``,
+        ``'ArmParams'``, ...), which validates it; '' for none (the node reads it itself).
+    """
+
+    name: str
+    default: Any
+    description: str
+    bounds: tuple[float, float] | None = None
+    read_only: bool = False
+    choices: tuple[str, ...] = ()
+    feeds: str = ''
+
+    def descriptor(self) -> ParameterDescriptor:
+        """Return the ParameterDescriptor it is declared with."""
+        descriptor = ParameterDescriptor(description=self.description, read_only=self.read_only)
+        if self.choices:
+            descriptor.additional_constraints = 'one of ' + ', '.join(map(repr, self.choices))
+        if self.bounds is not None:
+            low, high = self.bounds
+            if isinstance(self.default, int) and not isinstance(self.default, bool):
+                descriptor.integer_range = [IntegerRange(from_value=int(low), to_value=int(high),
+                                                         step=0)]
+            else:
+                descriptor.floating_point_range = [FloatingPointRange(
+                    from_value=float(low), to_value=float(high), step=0.0)]
+        return descriptor
+
+
+def declare_parameters(node: Node, table: Sequence[Param]) -> None:
+    """Declare every parameter of `table` on `node`, in its order."""
+    for param in table:
+        node.declare_parameter(param.name, param.default, param.descriptor())
+
+
+def chosen(node: Node, param: Param) -> str:
+    """Return the value of a parameter with choices; ValueError when it is none of them."""
+    value = str(node.get_parameter(param.name).value)
+    if value not in param.choices:
+        raise ValueError(f"{param.name} must be one of {', '.join(param.choices)}, got "
+                         f'{value!r}')
+    return value
+
+
+def feeding(table: Sequence[Param], settings: str) -> tuple[str, ...]:
+    """Return the names of the parameters that feed `settings`' fields, in the table's order."""
+    return tuple(p.name for p in table if p.feeds == settings)
+
+
+def fed(table: Sequence[Param], settings: str, values: Mapping[str, Any],
+        writable_only: bool = False) -> dict[str, Any]:
+    """Return the entries of `values` (parameter name -> value) that feed `settings`' fields.
+
+    With `writable_only`, only those of parameters that may change at runtime.
+    """
+    names = {p.name for p in table
+             if p.feeds == settings and not (writable_only and p.read_only)}
+    return {name: value for name, value in values.items() if name in names}
+
+
+# ------------------------------------------------------------------------------ conversions
 def stamp_to_seconds(stamp: Any) -> float:
     """Return a builtin_interfaces/Time as seconds [s]."""
     return float(stamp.sec) + 1e-9 * float(stamp.nanosec)
+
+
+def duration_to_seconds(duration: Any) -> float:
+    """Return a builtin_interfaces/Duration as seconds [s]."""
+    return duration.sec + 1e-9 * duration.nanosec
 
 
 def _xyz(values: Sequence[float]) -> tuple[float, float, float]:
@@ -124,6 +223,32 @@ def vector3_to_array(msg: Any) -> np.ndarray:
 def twist_to_array(msg: TwistStamped) -> np.ndarray:
     """Return the linear velocity of a TwistStamped, shape (3,) [m/s]."""
     return vector3_to_array(msg.twist.linear)
+
+
+class TrajectoryArrays(NamedTuple):
+    """A trajectory_msgs/JointTrajectory as lists, in the order robot.validate_trajectory takes.
+
+    Per point as the message has them, unchecked: ``robot.validate_trajectory(expected,
+    *joint_trajectory_arrays(msg))`` checks them and orders the columns.
+    """
+
+    joint_names: list[str]
+    times_from_start: list[float]           # (k,) [s]
+    positions: list[list[float]]            # (k, n) [rad]
+    velocities: list[list[float]] | None    # None: no point has any (the message left them out)
+    accelerations: list[list[float]] | None
+
+
+def joint_trajectory_arrays(msg: Any) -> TrajectoryArrays:
+    """Return a JointTrajectory's joint names, times and per-point values as lists."""
+    points = msg.points
+    velocities = [list(p.velocities) for p in points]
+    accelerations = [list(p.accelerations) for p in points]
+    return TrajectoryArrays(list(msg.joint_names),
+                            [duration_to_seconds(p.time_from_start) for p in points],
+                            [list(p.positions) for p in points],
+                            velocities if any(velocities) else None,
+                            accelerations if any(accelerations) else None)
 
 
 def diagnostic_values(**values: Any) -> list[KeyValue]:

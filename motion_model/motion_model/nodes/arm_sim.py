@@ -54,58 +54,83 @@ from typing import Any
 
 from geometry_msgs.msg import PoseStamped, TwistStamped, Vector3Stamped
 from motion_model import robot
-from motion_model.nodes._common import RELIABLE, run_node
-from motion_model.nodes._common import stamp_to_seconds, twist_to_array
+from motion_model.nodes._common import chosen, declare_parameters, fed, joint_trajectory_arrays
+from motion_model.nodes._common import Param, RELIABLE, run_node, stamp_to_seconds
+from motion_model.nodes._common import STREAM_IN, twist_to_array
 from motion_model.sim.arm import ArmParams, PlanarArm, StreamAcceleration
 from motion_model.sim.errors import ParameterError
 import numpy as np
-from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor, SetParametersResult
+from rcl_interfaces.msg import SetParametersResult
 from rclpy.action import ActionServer, CancelResponse, GoalResponse
 from rclpy.node import Node
-from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.task import Future
 from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory
 
 __all__ = ['ArmSimNode', 'main']
 
-_STREAM_IN = QoSProfile(depth=10, reliability=ReliabilityPolicy.BEST_EFFORT,
-                        history=HistoryPolicy.KEEP_LAST)
-INPUT_MODES = ('trajectory', 'stream')
-# GoalStatus codes and FollowJointTrajectory error codes used here.
-_INVALID_JOINTS = -2
+# FollowJointTrajectory.Result.INVALID_GOAL (the action's own constant; control_msgs is optional).
 _INVALID_GOAL = -1
 
 _DEFAULTS = ArmParams()
-# ArmParams field -> (default, description); a (0, 0) gain pair means "from bandwidth_hz".
-# The geometry and the joint limits are not among them: they come from the URDF.
-_ARM_PARAMETERS: dict[str, tuple[Any, str]] = {
-    'link_masses': (list(_DEFAULTS.link_masses), 'Masses of the two links, uniform rods [kg] '
-                    "(as the URDF's inertials)."),
-    'tip_mass': (_DEFAULTS.tip_mass, 'Point mass of the hand at the end of link 2 [kg].'),
-    'viscous_friction': (list(_DEFAULTS.viscous_friction),
-                         'Joint viscous friction [N m s/rad].'),
-    'actuator_time_constant_s': (_DEFAULTS.actuator_time_constant_s,
-                                 'First-order lag from commanded to applied torque [s].'),
-    'bandwidth_hz': (_DEFAULTS.bandwidth_hz,
-                     'Natural frequency of the joint PD loops [Hz]; sets kp and kd unless '
-                     'given.'),
-    'damping_ratio': (_DEFAULTS.damping_ratio, 'Damping ratio of the joint PD loops.'),
-    'kp': ([0.0, 0.0], 'Proportional gains [N m/rad]; [0, 0]: from bandwidth_hz.'),
-    'kd': ([0.0, 0.0], 'Derivative gains [N m s/rad]; [0, 0]: from bandwidth_hz.'),
-    'gravity_compensation': (_DEFAULTS.gravity_compensation,
-                             "Add the model's gravity torque to the joint command (stream "
-                             'mode without use_acceleration_feedforward; trajectory mode and '
-                             'that feed-forward feed the whole inverse dynamics forward).'),
-    'elbow': (_DEFAULTS.elbow, "Inverse-kinematics branch: 'up' or 'down'."),
-    'internal_step_s': (_DEFAULTS.internal_step_s, 'Largest integration sub-step [s].'),
-    'initial_position': (list(_DEFAULTS.initial_position),
-                         'Hand position [x, z] at rest at start [m].'),
-}
-
-
-def _range(low: float, high: float) -> list[FloatingPointRange]:
-    return [FloatingPointRange(from_value=low, to_value=high, step=0.0)]
+_ARM = 'ArmParams'
+# The rows that feed ArmParams (a (0, 0) gain pair means "from bandwidth_hz") are computed once:
+# a change needs a restart.  The geometry and the joint limits are not among them: they come
+# from the URDF.
+INPUT_MODE = Param('input_mode', 'trajectory', "'trajectory': follow joint_trajectory (and the "
+                   "follow_joint_trajectory action) as a JointTrajectoryController; 'stream': "
+                   'follow setpoint and setpoint_velocity.', read_only=True,
+                   choices=('trajectory', 'stream'))
+PARAMETERS: tuple[Param, ...] = (
+    Param('link_masses', list(_DEFAULTS.link_masses), 'Masses of the two links, uniform rods '
+          "[kg] (as the URDF's inertials).", read_only=True, feeds=_ARM),
+    Param('tip_mass', _DEFAULTS.tip_mass, 'Point mass of the hand at the end of link 2 [kg].',
+          read_only=True, feeds=_ARM),
+    Param('viscous_friction', list(_DEFAULTS.viscous_friction),
+          'Joint viscous friction [N m s/rad].', read_only=True, feeds=_ARM),
+    Param('actuator_time_constant_s', _DEFAULTS.actuator_time_constant_s,
+          'First-order lag from commanded to applied torque [s].', read_only=True, feeds=_ARM),
+    Param('bandwidth_hz', _DEFAULTS.bandwidth_hz, 'Natural frequency of the joint PD loops '
+          '[Hz]; sets kp and kd unless given.', read_only=True, feeds=_ARM),
+    Param('damping_ratio', _DEFAULTS.damping_ratio, 'Damping ratio of the joint PD loops.',
+          read_only=True, feeds=_ARM),
+    Param('kp', [0.0, 0.0], 'Proportional gains [N m/rad]; [0, 0]: from bandwidth_hz.',
+          read_only=True, feeds=_ARM),
+    Param('kd', [0.0, 0.0], 'Derivative gains [N m s/rad]; [0, 0]: from bandwidth_hz.',
+          read_only=True, feeds=_ARM),
+    Param('gravity_compensation', _DEFAULTS.gravity_compensation, "Add the model's gravity "
+          'torque to the joint command (stream mode without use_acceleration_feedforward; '
+          'trajectory mode and that feed-forward feed the whole inverse dynamics forward).',
+          read_only=True, feeds=_ARM),
+    Param('elbow', _DEFAULTS.elbow, "Inverse-kinematics branch: 'up' or 'down'.",
+          read_only=True, feeds=_ARM),
+    Param('internal_step_s', _DEFAULTS.internal_step_s, 'Largest integration sub-step [s].',
+          read_only=True, feeds=_ARM),
+    Param('initial_position', list(_DEFAULTS.initial_position),
+          'Hand position [x, z] at rest at start [m].', read_only=True, feeds=_ARM),
+    INPUT_MODE,
+    Param('robot_description', '', "The arm's URDF as XML text; '': read "
+          'robot_description_file.', read_only=True),
+    Param('robot_description_file', '', "The arm's URDF file when robot_description is ''; '': "
+          "the installed package's urdf/planar_arm.urdf.", read_only=True),
+    Param('base_link', 'base_link', 'URDF link of frame_id (the shoulder).', read_only=True),
+    Param('tip_link', 'hand', 'URDF link of the hand.', read_only=True),
+    Param('rate_hz', 250.0, 'Simulation and publishing rate [Hz].', (1.0, 5000.0),
+          read_only=True),
+    Param('frame_id', 'world', 'Frame of `ee_pose` and `tracking_error`; setpoints are read in '
+          'it.', read_only=True),
+    Param('use_velocity_feedforward', True, 'Stream mode: use `setpoint_velocity` as '
+          'feed-forward and to extrapolate between setpoints.'),
+    Param('use_acceleration_feedforward', True, 'Stream mode: feed forward the acceleration '
+          "estimated from successive `setpoint_velocity` messages by their stamps (the arm's "
+          'inverse dynamics, as in trajectory mode); needs use_velocity_feedforward.'),
+    Param('acceleration_filter_s', 0.005, 'Stream mode: time constant of the low-pass on that '
+          'acceleration estimate [s]; 0: the raw differences.', (0.0, 1.0), read_only=True),
+    Param('max_extrapolation_s', 0.05, 'Stream mode: extrapolate a setpoint with its velocity '
+          'for at most this long [s].', (0.0, 1.0)),
+    Param('max_step_s', 0.1, 'Longest time one tick simulates [s]: after a longer stall the '
+          'simulation falls behind the clock instead of jumping.', (1e-4, 10.0)),
+)
 
 
 def urdf_geometry(kinematics: robot.Kinematics) -> dict[str, tuple[float, float]]:
@@ -140,54 +165,8 @@ class ArmSimNode(Node):
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__('arm_sim', **kwargs)
-        for name, (default, text) in _ARM_PARAMETERS.items():
-            # The gains and the inertia model are computed once: a change needs a restart.
-            self.declare_parameter(name, default, ParameterDescriptor(
-                description=text, read_only=True))
-        self.declare_parameter('input_mode', 'trajectory', ParameterDescriptor(
-            description="'trajectory': follow joint_trajectory (and the follow_joint_trajectory "
-            "action) as a JointTrajectoryController; 'stream': follow setpoint and "
-            'setpoint_velocity.', read_only=True,
-            additional_constraints="one of 'trajectory', 'stream'"))
-        self.declare_parameter('robot_description', '', ParameterDescriptor(
-            description="The arm's URDF as XML text; '': read robot_description_file.",
-            read_only=True))
-        self.declare_parameter('robot_description_file', '', ParameterDescriptor(
-            description="The arm's URDF file when robot_description is ''; '': the installed "
-            "package's urdf/planar_arm.urdf.", read_only=True))
-        self.declare_parameter('base_link', 'base_link', ParameterDescriptor(
-            description='URDF link of frame_id (the shoulder).', read_only=True))
-        self.declare_parameter('tip_link', 'hand', ParameterDescriptor(
-            description='URDF link of the hand.', read_only=True))
-        self.declare_parameter('rate_hz', 250.0, ParameterDescriptor(
-            description='Simulation and publishing rate [Hz].',
-            floating_point_range=_range(1.0, 5000.0), read_only=True))
-        self.declare_parameter('frame_id', 'world', ParameterDescriptor(
-            description='Frame of `ee_pose` and `tracking_error`; setpoints are read in it.',
-            read_only=True))
-        self.declare_parameter('use_velocity_feedforward', True, ParameterDescriptor(
-            description='Stream mode: use `setpoint_velocity` as feed-forward and to '
-            'extrapolate between setpoints.'))
-        self.declare_parameter('use_acceleration_feedforward', True, ParameterDescriptor(
-            description='Stream mode: feed forward the acceleration estimated from successive '
-            "`setpoint_velocity` messages by their stamps (the arm's inverse dynamics, as in "
-            'trajectory mode); needs use_velocity_feedforward.'))
-        self.declare_parameter('acceleration_filter_s', 0.005, ParameterDescriptor(
-            description='Stream mode: time constant of the low-pass on that acceleration '
-            'estimate [s]; 0: the raw differences.', floating_point_range=_range(0.0, 1.0),
-            read_only=True))
-        self.declare_parameter('max_extrapolation_s', 0.05, ParameterDescriptor(
-            description='Stream mode: extrapolate a setpoint with its velocity for at most this '
-            'long [s].', floating_point_range=_range(0.0, 1.0)))
-        self.declare_parameter('max_step_s', 0.1, ParameterDescriptor(
-            description='Longest time one tick simulates [s]: after a longer stall the '
-            'simulation falls behind the clock instead of jumping.',
-            floating_point_range=_range(1e-4, 10.0)))
-
-        mode = str(self.get_parameter('input_mode').value)
-        if mode not in INPUT_MODES:
-            raise ParameterError(f"input_mode must be one of {', '.join(INPUT_MODES)}, got "
-                                 f'{mode!r}')
+        declare_parameters(self, PARAMETERS)
+        mode = chosen(self, INPUT_MODE)
         self._stream = mode == 'stream'
         self._arm = PlanarArm(self._arm_params())
         self._frame_id = str(self.get_parameter('frame_id').value)
@@ -222,9 +201,9 @@ class ArmSimNode(Node):
         self._error_msg = Vector3Stamped()
         self._error_msg.header.frame_id = self._frame_id
         if self._stream:
-            self.create_subscription(PoseStamped, 'setpoint', self._on_setpoint, _STREAM_IN)
+            self.create_subscription(PoseStamped, 'setpoint', self._on_setpoint, STREAM_IN)
             self.create_subscription(TwistStamped, 'setpoint_velocity', self._on_velocity,
-                                     _STREAM_IN)
+                                     STREAM_IN)
         else:
             self.create_subscription(JointTrajectory, 'joint_trajectory', self._on_trajectory,
                                      RELIABLE)
@@ -246,8 +225,8 @@ class ArmSimNode(Node):
             text or path or str(robot.planar_arm_urdf()),
             str(self.get_parameter('base_link').value), str(self.get_parameter('tip_link').value))
         values: dict[str, Any] = dict(urdf_geometry(kinematics))
-        for name in _ARM_PARAMETERS:
-            value = self.get_parameter(name).value
+        for name, value in fed(PARAMETERS, _ARM, {
+                p.name: self.get_parameter(p.name).value for p in PARAMETERS}).items():
             if isinstance(value, (list, tuple)) or hasattr(value, 'tolist'):
                 value = tuple(float(v) for v in value)
             values[name] = value
@@ -288,18 +267,11 @@ class ArmSimNode(Node):
 
     def _set_trajectory(self, msg: JointTrajectory) -> str | None:
         """Follow a trajectory message; return why it was refused (None: taken)."""
-        points = msg.points
-        times = [p.time_from_start.sec + 1e-9 * p.time_from_start.nanosec for p in points]
-        positions = [list(p.positions) for p in points]
-        velocities = [list(p.velocities) for p in points]
-        accelerations = [list(p.accelerations) for p in points]
         stamp = msg.header.stamp
         now = self._arm_time()
         try:
-            trajectory = robot.validate_trajectory(
-                self._arm.joint_names, list(msg.joint_names), times, positions,
-                velocities if any(velocities) else None,
-                accelerations if any(accelerations) else None)
+            trajectory = robot.validate_trajectory(self._arm.joint_names,
+                                                   *joint_trajectory_arrays(msg))
             start = stamp_to_seconds(stamp) if stamp.sec or stamp.nanosec else now
             offsets, keep = trajectory.times_from_start, slice(None)
             if start < now:
@@ -331,12 +303,8 @@ class ArmSimNode(Node):
     def _on_goal(self, goal: Any) -> GoalResponse:
         # The trajectory is checked on acceptance, as a JTC does: a bad one is rejected.
         try:
-            trajectory = goal.trajectory
-            robot.validate_trajectory(
-                self._arm.joint_names, list(trajectory.joint_names),
-                [p.time_from_start.sec + 1e-9 * p.time_from_start.nanosec
-                 for p in trajectory.points],
-                [list(p.positions) for p in trajectory.points])
+            names, times, positions, _, _ = joint_trajectory_arrays(goal.trajectory)
+            robot.validate_trajectory(self._arm.joint_names, names, times, positions)
         except robot.RobotError as error:
             self.get_logger().warning(f'follow_joint_trajectory goal rejected: {error}')
             return GoalResponse.REJECT

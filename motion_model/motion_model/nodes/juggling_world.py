@@ -40,8 +40,10 @@ from typing import Any
 
 from geometry_msgs.msg import PointStamped, PoseStamped
 from motion_model.core.segmentation import CausalDifferentiator, TaskSpec
-from motion_model.nodes._common import default_task_file, LATCHED, point_msg, point_stamped
-from motion_model.nodes._common import pose_to_array, RELIABLE, run_node
+from motion_model.nodes._common import declare_parameters, default_task_file, fed, feeding
+from motion_model.nodes._common import LATCHED
+from motion_model.nodes._common import Param, PHASE_QOS, point_msg, point_stamped, pose_to_array
+from motion_model.nodes._common import RELIABLE, run_node, STREAM_IN
 from motion_model.sim.ball_observer import BallObserver
 from motion_model.sim.errors import SimError
 from motion_model.sim.world import BallState, CatchTarget, JugglingWorld, WorldParams
@@ -49,56 +51,73 @@ from motion_model.sim.world_rules import hand_differentiator, Happening, PhaseRu
 from motion_model.sim.world_rules import WorldTimeline
 from motion_model_interfaces.msg import PhaseEvent, WorldEvent
 import numpy as np
-from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor, SetParametersResult
+from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.time import Time
 
 __all__ = ['JugglingWorldNode', 'main']
 
-# Best effort, so both reliable and sensor-data publishers of the hand pose match.
-_STREAM_IN = QoSProfile(depth=10, reliability=ReliabilityPolicy.BEST_EFFORT,
-                        history=HistoryPolicy.KEEP_LAST)
-
-# Phase events as the server and the segmenter publish them (reliable, transient local, depth
-# 10), so a boundary published before discovery completed is still delivered.
-_PHASE_IN = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE,
-                       durability=DurabilityPolicy.TRANSIENT_LOCAL,
-                       history=HistoryPolicy.KEEP_LAST)
-
-# name -> (default, description, range or None); each is a field of WorldParams.
-_WORLD_PARAMETERS: dict[str, tuple[float, str, tuple[float, float] | None]] = {
-    'catch_radius': (0.05, 'The descending ball is caught when the hand is this close [m].',
-                     (1e-3, 1.0)),
-    'catch_height': (-0.14, 'Height at which the catch target is predicted [m]: where the '
-                     'demonstrations caught (the mean end.z of the catch phase); NaN: the '
-                     "hand's current height, which moves the target with every move of the hand.",
-                     None),
-    'floor_z': (-0.5, 'The flying ball is dropped below this height [m].', (-100.0, 100.0)),
-    'toss_acceleration_threshold': (
-        -12.0, "Toss criterion: release when the hand's vertical acceleration falls below this "
-        '[m/s^2] (negative).', (-1000.0, -1e-3)),
-    'min_toss_duration_s': (0.05, 'Debounce: the criterion counts only this long after the '
-                            'upward motion started [s].', (0.0, 10.0)),
-    'toss_start_velocity': (0.05, 'Upward hand speed that starts the toss clock [m/s].',
-                            (-10.0, 10.0)),
-    'min_release_velocity_z': (0.3, 'The criterion also needs at least this upward hand speed '
-                               '[m/s].', (0.0, 100.0)),
-    'reset_delay_s': (1.0, 'After a drop the ball is back in the hand after this delay [s].',
-                      (0.0, 3600.0)),
-    'filter_cutoff_hz': (25.0, 'With use_task_filter false: cut-off of the low-pass on the '
-                         "hand's differenced velocity and acceleration [Hz].", (0.1, 1000.0)),
-}
-# Parameters of the phase rules (PhaseRules fields of the same names).
-_RULE_PARAMETERS = ('toss_phase', 'release_on_phase_end', 'criterion_only_in_toss_phase')
-# WorldParams fields whose change needs a new JugglingWorld (its estimators are built with them).
-_RESTART_ONLY = {'filter_cutoff_hz'}
-
-
-def _range(bounds: tuple[float, float] | None) -> list[FloatingPointRange]:
-    if bounds is None:
-        return []
-    return [FloatingPointRange(from_value=bounds[0], to_value=bounds[1], step=0.0)]
+_WORLD, _RULES = 'WorldParams', 'PhaseRules'
+# The rows that feed WorldParams and PhaseRules set their fields of the same names.
+PARAMETERS: tuple[Param, ...] = (
+    Param('catch_radius', 0.05, 'The descending ball is caught when the hand is this close [m].',
+          (1e-3, 1.0), feeds=_WORLD),
+    Param('catch_height', -0.14, 'Height at which the catch target is predicted [m]: where the '
+          'demonstrations caught (the mean end.z of the catch phase); NaN: the '
+          "hand's current height, which moves the target with every move of the hand.",
+          feeds=_WORLD),
+    Param('floor_z', -0.5, 'The flying ball is dropped below this height [m].',
+          (-100.0, 100.0), feeds=_WORLD),
+    Param('toss_acceleration_threshold', -12.0, "Toss criterion: release when the hand's "
+          'vertical acceleration falls below this [m/s^2] (negative).', (-1000.0, -1e-3),
+          feeds=_WORLD),
+    Param('min_toss_duration_s', 0.05, 'Debounce: the criterion counts only this long after the '
+          'upward motion started [s].', (0.0, 10.0), feeds=_WORLD),
+    Param('toss_start_velocity', 0.05, 'Upward hand speed that starts the toss clock [m/s].',
+          (-10.0, 10.0), feeds=_WORLD),
+    Param('min_release_velocity_z', 0.3, 'The criterion also needs at least this upward hand '
+          'speed [m/s].', (0.0, 100.0), feeds=_WORLD),
+    Param('reset_delay_s', 1.0, 'After a drop the ball is back in the hand after this delay '
+          '[s].', (0.0, 3600.0), feeds=_WORLD),
+    # Its change needs a new JugglingWorld (the world's estimators are built with it).
+    Param('filter_cutoff_hz', 25.0, 'With use_task_filter false: cut-off of the low-pass on the '
+          "hand's differenced velocity and acceleration [Hz].", (0.1, 1000.0), read_only=True,
+          feeds=_WORLD),
+    Param('rate_hz', 100.0, 'Rate of the `ball` topic and of the flight check while no hand '
+          'pose arrives [Hz].', (1.0, 2000.0), read_only=True),
+    Param('frame_id', 'world', 'Frame of `ball`, `target` and `events` (the hand poses are read '
+          'in it).', read_only=True),
+    Param('ball_observation_noise_m', 0.0, '0: the catch target is exact. > 0: it is '
+          'predicted, like a camera would, from the ball seen at rate_hz with this much '
+          'Gaussian noise per axis [m]: off by centimetres just after the toss, converging as '
+          'the ball flies.', (0.0, 1.0), read_only=True),
+    Param('ball_observation_seed', 0, 'Seed of the observation noise.', read_only=True),
+    Param('use_task_filter', True, "Estimate the hand's velocity and acceleration with the task "
+          "file's causal differentiator; false: low-pass differences at filter_cutoff_hz.",
+          read_only=True),
+    Param('task_file', '', "Task file whose `filter` settings estimate the hand's motion; '': "
+          "the installed package's config/juggling_task.yaml.", read_only=True),
+    Param('hand_outlier_gate', False, "Keep the task filter's tracker-glitch gate (for a tracked "
+          'human hand); false: no gate (a simulated hand).', read_only=True),
+    Param('toss_phase', 'toss', 'Name of the phase whose end releases the ball if the criterion '
+          'has not fired.', feeds=_RULES),
+    Param('release_on_phase_end', True, 'Release the ball at the end of `toss_phase` when it is '
+          'still in the hand.', feeds=_RULES),
+    Param('criterion_only_in_toss_phase', True, 'Once phase events arrive, the acceleration '
+          'criterion releases the ball only once per `toss_phase`, between its START and its '
+          'END.', feeds=_RULES),
+    Param('sync_delay_s', 0.05, 'Hand poses and phase events are applied in stamp order this '
+          'long after their stamp, so a phase boundary that arrives late still acts at its time '
+          '[s].', (0.0, 1.0)),
+    Param('max_phase_age_s', 0.5, 'A phase event stamped longer ago than this is ignored [s].',
+          (0.0, 60.0)),
+    Param('hand_timeout_s', 0.1, 'Without a hand pose for this long, the flight goes on with '
+          'the hand where it was last seen [s].', (1e-3, 60.0)),
+    Param('target_period_s', 0.05, 'While the ball flies, republish `target` at least this '
+          'often [s] (0: only when it moves).', (0.0, 10.0)),
+    Param('target_tolerance', 1e-3, 'Republish `target` when the prediction moves more than '
+          'this [m] (or its arrival time by more than this many seconds).', (0.0, 1.0)),
+)
 
 
 class JugglingWorldNode(Node):
@@ -106,60 +125,7 @@ class JugglingWorldNode(Node):
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__('juggling_world', **kwargs)
-        for name, (default, text, bounds) in _WORLD_PARAMETERS.items():
-            self.declare_parameter(name, default, ParameterDescriptor(
-                description=text, floating_point_range=_range(bounds),
-                read_only=name in _RESTART_ONLY))
-        self.declare_parameter('rate_hz', 100.0, ParameterDescriptor(
-            description='Rate of the `ball` topic and of the flight check while no hand pose '
-            'arrives [Hz].', floating_point_range=_range((1.0, 2000.0)), read_only=True))
-        self.declare_parameter('frame_id', 'world', ParameterDescriptor(
-            description='Frame of `ball`, `target` and `events` (the hand poses are read in it).',
-            read_only=True))
-        self.declare_parameter('ball_observation_noise_m', 0.0, ParameterDescriptor(
-            description='0: the catch target is exact. > 0: it is predicted, like a camera '
-            'would, from the ball seen at rate_hz with this much Gaussian noise per axis [m]: '
-            'off by centimetres just after the toss, converging as the ball flies.',
-            floating_point_range=_range((0.0, 1.0)), read_only=True))
-        self.declare_parameter('ball_observation_seed', 0, ParameterDescriptor(
-            description='Seed of the observation noise.', read_only=True))
-        self.declare_parameter('use_task_filter', True, ParameterDescriptor(
-            description="Estimate the hand's velocity and acceleration with the task file's "
-            'causal differentiator; false: low-pass differences at filter_cutoff_hz.',
-            read_only=True))
-        self.declare_parameter('task_file', '', ParameterDescriptor(
-            description="Task file whose `filter` settings estimate the hand's motion; '': the "
-            "installed package's config/juggling_task.yaml.", read_only=True))
-        self.declare_parameter('hand_outlier_gate', False, ParameterDescriptor(
-            description="Keep the task filter's tracker-glitch gate (for a tracked human hand); "
-            'false: no gate (a simulated hand).', read_only=True))
-        self.declare_parameter('toss_phase', 'toss', ParameterDescriptor(
-            description='Name of the phase whose end releases the ball if the criterion has not '
-            'fired.'))
-        self.declare_parameter('release_on_phase_end', True, ParameterDescriptor(
-            description='Release the ball at the end of `toss_phase` when it is still in the '
-            'hand.'))
-        self.declare_parameter('criterion_only_in_toss_phase', True, ParameterDescriptor(
-            description='Once phase events arrive, the acceleration criterion releases the ball '
-            'only once per `toss_phase`, between its START and its END.'))
-        self.declare_parameter('sync_delay_s', 0.05, ParameterDescriptor(
-            description='Hand poses and phase events are applied in stamp order this long after '
-            'their stamp, so a phase boundary that arrives late still acts at its time [s].',
-            floating_point_range=_range((0.0, 1.0))))
-        self.declare_parameter('max_phase_age_s', 0.5, ParameterDescriptor(
-            description='A phase event stamped longer ago than this is ignored [s].',
-            floating_point_range=_range((0.0, 60.0))))
-        self.declare_parameter('hand_timeout_s', 0.1, ParameterDescriptor(
-            description='Without a hand pose for this long, the flight goes on with the hand '
-            'where it was last seen [s].', floating_point_range=_range((1e-3, 60.0))))
-        self.declare_parameter('target_period_s', 0.05, ParameterDescriptor(
-            description='While the ball flies, republish `target` at least this often [s] '
-            '(0: only when it moves).', floating_point_range=_range((0.0, 10.0))))
-        self.declare_parameter('target_tolerance', 1e-3, ParameterDescriptor(
-            description='Republish `target` when the prediction moves more than this [m] '
-            '(or its arrival time by more than this many seconds).',
-            floating_point_range=_range((0.0, 1.0))))
-
+        declare_parameters(self, PARAMETERS)
         self._world = JugglingWorld(self._world_params({}))
         noise = float(self.get_parameter('ball_observation_noise_m').value)
         self._observer = (BallObserver(noise, seed=int(
@@ -182,8 +148,9 @@ class JugglingWorldNode(Node):
         self._events_pub = self.create_publisher(WorldEvent, 'events', RELIABLE)
         self._ball_pub = self.create_publisher(PointStamped, 'ball', RELIABLE)
         self._target_pub = self.create_publisher(PointStamped, 'target', LATCHED)
-        self.create_subscription(PoseStamped, 'ee_pose', self._on_hand, _STREAM_IN)
-        self.create_subscription(PhaseEvent, 'phase', self._on_phase, _PHASE_IN)
+        self.create_subscription(PoseStamped, 'ee_pose', self._on_hand, STREAM_IN)
+        # Reliable, transient local: a toss end published before discovery completed arrives.
+        self.create_subscription(PhaseEvent, 'phase', self._on_phase, PHASE_QOS)
         self.add_on_set_parameters_callback(self._on_set_parameters)
         rate = float(self.get_parameter('rate_hz').value)
         self.create_timer(1.0 / rate, self._on_timer)
@@ -196,21 +163,21 @@ class JugglingWorldNode(Node):
     def _world_params(self, overrides: dict[str, float]) -> WorldParams:
         """Build WorldParams from the declared parameters, with `overrides` applied."""
         values = {name: float(overrides.get(name, self.get_parameter(name).value))
-                  for name in _WORLD_PARAMETERS}
+                  for name in feeding(PARAMETERS, _WORLD)}
         height = values.pop('catch_height')
         return WorldParams(catch_height=None if math.isnan(height) else height, **values)
 
     def _phase_rules(self, overrides: dict[str, Any] | None = None) -> PhaseRules:
         """Build the phase rules from the declared parameters, with `overrides` applied."""
         values = {name: (overrides or {}).get(name, self.get_parameter(name).value)
-                  for name in _RULE_PARAMETERS}
+                  for name in feeding(PARAMETERS, _RULES)}
         return PhaseRules(toss_phase=str(values['toss_phase']),
                           release_on_phase_end=bool(values['release_on_phase_end']),
                           criterion_only_in_toss_phase=bool(
                               values['criterion_only_in_toss_phase']))
 
     def _on_set_parameters(self, params: list[Any]) -> SetParametersResult:
-        changes = {p.name: p.value for p in params if p.name in _WORLD_PARAMETERS}
+        changes = fed(PARAMETERS, _WORLD, {p.name: p.value for p in params})
         try:
             new = self._world_params(changes) if changes else None
         except SimError as exc:
@@ -219,7 +186,7 @@ class JugglingWorldNode(Node):
         # the next one.
         if new is not None:
             self._world.params = new
-        rule_changes = {p.name: p.value for p in params if p.name in _RULE_PARAMETERS}
+        rule_changes = fed(PARAMETERS, _RULES, {p.name: p.value for p in params})
         if rule_changes:
             self._timeline.rules = self._phase_rules(rule_changes)
         return SetParametersResult(successful=True)

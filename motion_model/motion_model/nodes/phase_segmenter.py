@@ -30,19 +30,30 @@ from typing import Any
 from geometry_msgs.msg import PoseStamped
 from motion_model.core.segmentation import (Boundary, END, PhaseStateMachine, SampleError,
                                             Segment, TaskSpec)
-from motion_model.nodes._common import default_task_file, pose_to_array, RELIABLE, run_node
+from motion_model.nodes._common import declare_parameters, default_task_file, Param, PHASE_QOS
+from motion_model.nodes._common import pose_to_array, RELIABLE, run_node
 from motion_model_interfaces.msg import PhaseEvent, Segment as SegmentMsg, WorldEvent
-from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.time import Time
 
 __all__ = ['PhaseSegmenterNode', 'main']
 
-# Phase boundaries: nothing lost, the latest few kept for late joiners.
-PHASE_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE,
-                       durability=DurabilityPolicy.TRANSIENT_LOCAL,
-                       history=HistoryPolicy.KEEP_LAST)
+PARAMETERS: tuple[Param, ...] = (
+    Param('task_file', '', "Task file (YAML); '': the installed package's "
+          'config/juggling_task.yaml.', read_only=True),
+    Param('pose_topic', 'tracker/pose_1', 'PoseStamped topic of the hand.', read_only=True),
+    Param('pose_reliable', False, 'Subscribe the poses reliably with a 1000-deep queue (for a '
+          'lossless replay) instead of with sensor-data QoS.', read_only=True),
+    Param('frame_id', '', "Frame of the published conditions and positions; '': the task "
+          "file's frame.", read_only=True),
+    Param('synchronise', True, "Cyclic task: wait for the last phase's end before the first "
+          'phase, so only whole phases are reported.', read_only=True),
+    Param('publish_invalid', False, 'Also publish segments that are not demonstrations of their '
+          'phase (a timeout, a drop); their END phase event is always published.'),
+    Param('event_timeout_s', 0.5, 'Feed a world event with the next pose once it has waited '
+          'this long for a pose stamped after it [s].', (0.0, 60.0)),
+)
 # A lossless replay (`ros2 bag play`, a test): a reliable queue deep enough for bursts.
 # Live poses: best effort like the sensor-data profile, but a deep queue, so a busy moment
 # (a segment being published) delays poses instead of losing them; a lost pose can move a
@@ -58,27 +69,7 @@ class PhaseSegmenterNode(Node):
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__('phase_segmenter', **kwargs)
-        self.declare_parameter('task_file', '', ParameterDescriptor(
-            description="Task file (YAML); '': the installed package's "
-            'config/juggling_task.yaml.', read_only=True))
-        self.declare_parameter('pose_topic', 'tracker/pose_1', ParameterDescriptor(
-            description='PoseStamped topic of the hand.', read_only=True))
-        self.declare_parameter('pose_reliable', False, ParameterDescriptor(
-            description='Subscribe the poses reliably with a 1000-deep queue (for a lossless '
-            'replay) instead of with sensor-data QoS.', read_only=True))
-        self.declare_parameter('frame_id', '', ParameterDescriptor(
-            description="Frame of the published conditions and positions; '': the task "
-            "file's frame.", read_only=True))
-        self.declare_parameter('synchronise', True, ParameterDescriptor(
-            description="Cyclic task: wait for the last phase's end before the first phase, so "
-            'only whole phases are reported.', read_only=True))
-        self.declare_parameter('publish_invalid', False, ParameterDescriptor(
-            description='Also publish segments that are not demonstrations of their phase (a '
-            'timeout, a drop); their END phase event is always published.'))
-        self.declare_parameter('event_timeout_s', 0.5, ParameterDescriptor(
-            description='Feed a world event with the next pose once it has waited this long '
-            'for a pose stamped after it [s].',
-            floating_point_range=[FloatingPointRange(from_value=0.0, to_value=60.0, step=0.0)]))
+        declare_parameters(self, PARAMETERS)
 
         path = str(self.get_parameter('task_file').value) or default_task_file()
         self._spec = TaskSpec.load(path)

@@ -22,13 +22,12 @@ from typing import Any
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import PoseStamped
-from motion_model.nodes._common import diagnostic_values, run_node
+from motion_model.nodes._common import declare_parameters, diagnostic_values, Param, run_node
 from motion_model.tracker import (
     DeviceError, DeviceSettings, DeviceState, TrackerDevice, TrackerError, update_rate_hz)
 from motion_model.tracker.protocol import (
     max_stations, parse_hemisphere, parse_model, parse_output_format, parse_units)
-from rcl_interfaces.msg import (
-    FloatingPointRange, IntegerRange, ParameterDescriptor, ParameterType, SetParametersResult)
+from rcl_interfaces.msg import SetParametersResult
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.lifecycle import LifecycleNode, LifecyclePublisher, LifecycleState
 from rclpy.lifecycle import TransitionCallbackReturn
@@ -39,6 +38,32 @@ __all__ = ['PolhemusDriver', 'main']
 # Parameters that shape the device: they take effect at the next configure.
 _DEVICE_PARAMETERS = ('baud_rate', 'model', 'stations', 'units', 'hemisphere', 'output_format',
                       'reinit_wait_s')
+_LATER = ' Takes effect at the next configure.'
+PARAMETERS: tuple[Param, ...] = (
+    Param('port', '/dev/ttyUSB0', "Serial device of the tracker (or the simulator's "
+          'pseudo-terminal). A change while configured reopens the port there (a re-enumerated '
+          'adapter).'),
+    Param('baud_rate', 115200, "Line speed [bit/s], 8N1; must match the unit's DIP switches."
+          + _LATER, (1200, 3000000)),
+    Param('model', 'liberty', 'Tracker family: liberty, patriot or fastrak.' + _LATER),
+    Param('stations', [1], 'Stations (sensor ports, 1-based) to stream; each gets '
+          'tracker/pose_<station>.' + _LATER),
+    Param('units', 'inches', 'Device units, inches or centimeters; poses are published in '
+          'metres either way.' + _LATER),
+    Param('hemisphere', '+x', 'Side of the transmitter the sensors stay on (+x, -x, +y, -y, +z, '
+          '-z); a wrong choice mirrors the positions.' + _LATER),
+    Param('frame_id', 'tracker', 'frame_id of the poses: the transmitter frame.'),
+    Param('output_format', 'binary', 'Record encoding, binary or ascii (binary: full float32 '
+          'precision and, on LIBERTY/PATRIOT, device timestamps).' + _LATER),
+    Param('watchdog_timeout_s', 0.5, 'Silence [s] after which the next recovery step runs '
+          '(restart continuous mode, re-initialise, ^Y, reopen the port).', (0.01, 60.0)),
+    Param('reinit_wait_s', 3.0, 'Silence after ^Y before the unit takes commands [s]; FASTRAK '
+          'needs 10-20.' + _LATER, (0.0, 60.0)),
+    Param('autostart', False, 'Configure and activate on start, retrying configure every '
+          'second.', read_only=True),
+    Param('diagnostics_period_s', 1.0, 'Period of /diagnostics [s].', (0.05, 60.0),
+          read_only=True),
+)
 
 
 class _RosLogHandler(logging.Handler):
@@ -63,7 +88,7 @@ class PolhemusDriver(LifecycleNode):
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__('polhemus_driver', **kwargs)
-        self._declare_parameters()
+        declare_parameters(self, PARAMETERS)
         self._device: TrackerDevice | None = None
         self._pose_publishers: dict[int, LifecyclePublisher[PoseStamped]] = {}
         self._reader: threading.Thread | None = None
@@ -87,49 +112,6 @@ class PolhemusDriver(LifecycleNode):
             self._autostart_timer = self.create_timer(0.05, self._autostart)
 
     # ------------------------------------------------------------------------ parameters
-    def _declare_parameters(self) -> None:
-        def descriptor(text: str, kind: int, **extra: Any) -> ParameterDescriptor:
-            return ParameterDescriptor(description=text, type=kind, **extra)
-
-        later = ' Takes effect at the next configure.'
-        string, integer = ParameterType.PARAMETER_STRING, ParameterType.PARAMETER_INTEGER
-        double = ParameterType.PARAMETER_DOUBLE
-        self.declare_parameter('port', '/dev/ttyUSB0', descriptor(
-            "Serial device of the tracker (or the simulator's pseudo-terminal). A change "
-            'while configured reopens the port there (a re-enumerated adapter).', string))
-        self.declare_parameter('baud_rate', 115200, descriptor(
-            "Line speed [bit/s], 8N1; must match the unit's DIP switches." + later, integer,
-            integer_range=[IntegerRange(from_value=1200, to_value=3000000, step=0)]))
-        self.declare_parameter('model', 'liberty', descriptor(
-            'Tracker family: liberty, patriot or fastrak.' + later, string))
-        self.declare_parameter('stations', [1], descriptor(
-            'Stations (sensor ports, 1-based) to stream; each gets tracker/pose_<station>.'
-            + later, ParameterType.PARAMETER_INTEGER_ARRAY))
-        self.declare_parameter('units', 'inches', descriptor(
-            'Device units, inches or centimeters; poses are published in metres either way.'
-            + later, string))
-        self.declare_parameter('hemisphere', '+x', descriptor(
-            'Side of the transmitter the sensors stay on (+x, -x, +y, -y, +z, -z); a wrong '
-            'choice mirrors the positions.' + later, string))
-        self.declare_parameter('frame_id', 'tracker', descriptor(
-            'frame_id of the poses: the transmitter frame.', string))
-        self.declare_parameter('output_format', 'binary', descriptor(
-            'Record encoding, binary or ascii (binary: full float32 precision and, on '
-            'LIBERTY/PATRIOT, device timestamps).' + later, string))
-        self.declare_parameter('watchdog_timeout_s', 0.5, descriptor(
-            'Silence [s] after which the next recovery step runs (restart continuous mode, '
-            're-initialise, ^Y, reopen the port).', double,
-            floating_point_range=[FloatingPointRange(from_value=0.01, to_value=60.0)]))
-        self.declare_parameter('reinit_wait_s', 3.0, descriptor(
-            'Silence after ^Y before the unit takes commands [s]; FASTRAK needs 10-20.' + later,
-            double, floating_point_range=[FloatingPointRange(from_value=0.0, to_value=60.0)]))
-        self.declare_parameter('autostart', False, descriptor(
-            'Configure and activate on start, retrying configure every second.',
-            ParameterType.PARAMETER_BOOL, read_only=True))
-        self.declare_parameter('diagnostics_period_s', 1.0, descriptor(
-            'Period of /diagnostics [s].', double, read_only=True,
-            floating_point_range=[FloatingPointRange(from_value=0.05, to_value=60.0)]))
-
     def _on_set_parameters(self, parameters: list[Any]) -> SetParametersResult:
         values = {p.name: p.value for p in parameters}
         try:

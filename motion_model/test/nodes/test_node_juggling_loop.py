@@ -21,7 +21,7 @@ PHASES = ['toss', 'down', 'catch', 'return']
 def test_the_simulated_arm_juggles_three_cycles(ros_node, juggling_loop):
     from motion_model_interfaces.action import ExecuteTask
     from motion_model_interfaces.msg import PhaseEvent, WorldEvent
-    from motion_model.nodes.phase_segmenter import PHASE_QOS
+    from motion_model.nodes._common import PHASE_QOS
     from rclpy.action import ActionClient
 
     events = TopicCollector(ros_node, WorldEvent, 'events')

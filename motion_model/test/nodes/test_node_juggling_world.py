@@ -4,9 +4,8 @@ import math
 import time
 
 from geometry_msgs.msg import PointStamped, PoseStamped
-from motion_model.nodes._common import LATCHED, point_to_array, pose_stamped, RELIABLE
-from motion_model.nodes._common import stamp_to_seconds
-from motion_model.nodes.phase_segmenter import PHASE_QOS
+from motion_model.nodes._common import LATCHED, PHASE_QOS, point_to_array, pose_stamped
+from motion_model.nodes._common import RELIABLE, stamp_to_seconds
 from motion_model.sim.world import ball_state
 import numpy as np
 import pytest

@@ -11,8 +11,7 @@ import time
 from geometry_msgs.msg import PoseStamped
 from motion_model.core.segmentation import (Boundary, END, PhaseStateMachine,
                                             segment_recording, TaskSpec)
-from motion_model.nodes._common import point_msg, pose_stamped, stamp_to_seconds
-from motion_model.nodes.phase_segmenter import PHASE_QOS
+from motion_model.nodes._common import PHASE_QOS, point_msg, pose_stamped, stamp_to_seconds
 from motion_model.sim.demonstrator import VirtualDemonstrator
 import numpy as np
 import pytest

@@ -63,7 +63,7 @@ def _into_a_phase(ros_node, client, poses, phases, processes, joint_listeners,
 def test_a_frozen_arm_stops_the_run_and_the_server_holds(ros_node, juggling_loop):
     from motion_model_interfaces.action import ExecuteTask
     from motion_model_interfaces.msg import PhaseEvent
-    from motion_model.nodes.phase_segmenter import PHASE_QOS
+    from motion_model.nodes._common import PHASE_QOS
     from rclpy.action import ActionClient
 
     phases = TopicCollector(ros_node, PhaseEvent, 'phase', qos=PHASE_QOS)
@@ -121,7 +121,7 @@ def test_a_server_stopped_in_the_middle_of_a_phase_leaves_the_arm_where_it_was(
         ros_node, juggling_loop):
     from motion_model_interfaces.action import ExecuteTask
     from motion_model_interfaces.msg import PhaseEvent
-    from motion_model.nodes.phase_segmenter import PHASE_QOS
+    from motion_model.nodes._common import PHASE_QOS
     from rclpy.action import ActionClient
 
     phases = TopicCollector(ros_node, PhaseEvent, 'phase', qos=PHASE_QOS)
