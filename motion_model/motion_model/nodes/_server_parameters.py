@@ -1,0 +1,107 @@
+"""The trajectory_server's parameters: one table, declared, fed to ExecutorConfig, documented.
+
+A row with ``feeds='ExecutorConfig'`` sets the :class:`~motion_model.core.execution.ExecutorConfig`
+field of its name, which validates it (at configure, and on every runtime change of one that is
+not read only); the node reads the others itself.  ``make docs`` lists the table as declared.
+"""
+
+from __future__ import annotations
+
+from motion_model.core.replanning import DEFAULT_REPLAN_MODE, REPLAN_MODES
+from motion_model.nodes._common import Param
+
+__all__ = ['EXECUTOR', 'OUTPUT_MODE', 'PARAMETERS']
+
+#: The settings object the executor's parameters feed.
+EXECUTOR = 'ExecutorConfig'
+_RESTART = ' (read only: restart to change)'
+
+OUTPUT_MODE = Param(
+    'output_mode', 'trajectory', "'trajectory': the joint_trajectory and cartesian_trajectory "
+    "topics only; 'stream': also setpoint and setpoint_velocity at rate_hz, for Cartesian "
+    'controllers that take a pose stream' + _RESTART, read_only=True,
+    choices=('trajectory', 'stream'))
+
+PARAMETERS: tuple[Param, ...] = (
+    Param('model_file', '', 'Task model file (JSON, from `motion-model train`) loaded at start; '
+          "'': none, wait for ~/load_model" + _RESTART, read_only=True),
+    Param('task_file', '', "Task file (YAML) with the phases and end criteria; '': the "
+          "installed package's config/juggling_task.yaml" + _RESTART, read_only=True),
+    Param('rate_hz', 200.0, 'Setpoint rate [Hz]' + _RESTART, (1.0, 2000.0), read_only=True,
+          feeds=EXECUTOR),
+    Param('frame_id', 'world', 'Frame of setpoints, plans and conditions; incoming poses and '
+          'targets must be in it' + _RESTART, read_only=True),
+    Param('replan_mode', DEFAULT_REPLAN_MODE, "Replanning (eq. 10): 'smooth' (the change with "
+          "the least acceleration energy over the rest of the phase), 'minimal' (the printed "
+          "formula, minimum-norm change of P) or 'hyperplane' (Delta P = F Delta Q, as the "
+          "paper's text asks).", choices=REPLAN_MODES, feeds=EXECUTOR),
+    Param('velocity_continuity', True, 'Keep the velocity at the hand-off of a replan unchanged '
+          '(no kink).', feeds=EXECUTOR),
+    Param('tracking_error_threshold_m', 0.1, 'A tracking error above this [m] restarts the plan '
+          'from the arm.', (1e-6, 10.0), feeds=EXECUTOR),
+    Param('replan_min_interval_s', 0.1, 'After a tracking-error replan, ignore tracking errors '
+          'this long [s].', (0.0, 3600.0), feeds=EXECUTOR),
+    Param('min_replan_horizon_s', 0.05, 'No replan when less than this is left of the phase '
+          '[s].', (0.0, 3600.0), feeds=EXECUTOR),
+    Param('target_deadband_m', 1e-4, 'A target this close to the planned end changes nothing '
+          '[m].', (0.0, 10.0), feeds=EXECUTOR),
+    Param('pose_timeout_s', 0.1, 'Without an ee_pose for this long [s], the end criteria see '
+          'the setpoints (a short gap); at most half pose_silence_stop_s.', (1e-4, 3600.0),
+          feeds=EXECUTOR),
+    Param('pose_silence_stop_s', 0.5, 'Safe stop: a run whose ee_pose, once heard, is silent '
+          'this long [s] stops and holds the last setpoint with zero velocity; 0: off, else at '
+          'least twice pose_timeout_s.', (0.0, 3600.0), feeds=EXECUTOR),
+    Param('tracking_error_stop_m', 0.25, 'Safe stop: a tracking error above this [m] for '
+          'tracking_error_stop_s stops the run and holds; 0: off, else above '
+          'tracking_error_threshold_m.', (0.0, 10.0), feeds=EXECUTOR),
+    Param('tracking_error_stop_s', 0.2, 'How long the tracking error must stay above '
+          'tracking_error_stop_m for a safe stop [s].', (0.0, 3600.0), feeds=EXECUTOR),
+    Param('autostart', True, 'Configure and activate when the node starts; false: wait for a '
+          'lifecycle manager (~/change_state)' + _RESTART, read_only=True),
+    Param('run_on_activate', False, 'Start a run of `cycles` cycles at every activation (needs '
+          'a model)' + _RESTART, read_only=True),
+    Param('diagnostics_period_s', 1.0, 'Period of /diagnostics [s]' + _RESTART, (0.05, 60.0),
+          read_only=True),
+    Param('cycles', 1, 'Cycles a run_on_activate run makes; 0: until stopped' + _RESTART,
+          (0, 10 ** 9), read_only=True),
+    Param('start_wait_s', 5.0, 'A run (run_on_activate or an execute_task goal) starts once the '
+          'arm listens (a subscriber on setpoint) and reports (an ee_pose within '
+          'pose_timeout_s), or after this long [s] without them, with a warning; 0: at once.',
+          (0.0, 3600.0)),
+    Param('seed', 0, 'Seed of the random targets and durations' + _RESTART, read_only=True,
+          feeds=EXECUTOR),
+    OUTPUT_MODE,
+    Param('handoff_lead_s', 0.05, 'A replan takes over this far ahead of now [s]: the arm keeps '
+          'what it executes until then, and the trajectory sent after a replan starts there.',
+          (0.0, 10.0), feeds=EXECUTOR),
+    Param('robot_description', '', "The arm's URDF as XML text (as robot_state_publisher and "
+          "ros2_control take it); '': read robot_description_file" + _RESTART, read_only=True),
+    Param('robot_description_file', '', "The arm's URDF file when robot_description is ''; '': "
+          "the installed package's urdf/planar_arm.urdf (the simulated arm)" + _RESTART,
+          read_only=True),
+    Param('base_link', 'base_link', 'URDF link of frame_id, the root of the chain' + _RESTART,
+          read_only=True),
+    Param('tip_link', 'hand', 'URDF link that follows the plan (the hand)' + _RESTART,
+          read_only=True),
+    Param('joint_names', [''], "The chain's joints in the order the trajectories list them; "
+          "[''] or []: the URDF chain order" + _RESTART, read_only=True),
+    Param('trajectory_rate_hz', 50.0, 'Points per second of the trajectories sent (every k-th '
+          'row of the plan, at most rate_hz, and its last row)' + _RESTART, (1.0, 2000.0),
+          read_only=True),
+    Param('max_time_scale', 4.0, "A plan that breaks a joint limit or the hand's max_velocity "
+          'or max_acceleration is re-timed at most this many times slower (the rest of the '
+          "phase, from a replan's hand-off); beyond that it is refused" + _RESTART,
+          (1.0, 100.0), read_only=True, feeds=EXECUTOR),
+    Param('max_velocity', 0.0, 'Largest speed of the hand in any plan sent [m/s]; 0: no limit. '
+          'A plan or replan beyond it is re-timed slower; in the phase whose end the world '
+          'sets it keeps the share of its move that fits (logged); else it is refused.',
+          (0.0, 1000.0), feeds=EXECUTOR),
+    Param('max_acceleration', 0.0, 'Largest acceleration of the hand in any plan sent [m/s^2]; '
+          '0: no limit. As max_velocity.', (0.0, 100000.0), feeds=EXECUTOR),
+    Param('publish_band', False, "Also publish the running phase's 95% predictive band on "
+          'planned_band_lower and planned_band_upper (nav_msgs/Path, with planned_path), for '
+          'RViz' + _RESTART, read_only=True),
+    Param('follow_joint_trajectory_action', '', 'control_msgs/FollowJointTrajectory action to '
+          'send each joint trajectory to as a goal (e.g. '
+          "/arm_controller/follow_joint_trajectory); '': off" + _RESTART, read_only=True),
+)

@@ -1,0 +1,96 @@
+"""What the trajectory_server's configure loads and cleanup drops: the task, a model, its runner.
+
+:class:`ServerTask` holds the task file, the executor's settings, the model file loaded (from
+`model_file` or `~/load_model`) and the :class:`~motion_model.core.execution.TaskExecutor`
+running it, and answers `~/generate_trajectory` from that model.  ROS-free but for its
+messages' fields.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any
+
+from motion_model.core.errors import ModelError
+from motion_model.core.execution import ExecutorConfig, PlanCheck, TaskExecutor
+from motion_model.core.requests import check_generate_request, generate, GenerateResult
+from motion_model.core.segmentation import TaskSpec
+from motion_model.core.task_model import TaskModel
+import numpy as np
+
+__all__ = ['ServerTask']
+
+
+class ServerTask:
+    """A configured server's task: its spec and settings, and once loaded its model and runner.
+
+    Parameters
+    ----------
+    spec : TaskSpec
+        The task file's phases and criteria.
+    config : ExecutorConfig
+        The executor's settings.
+    plan_check : PlanCheck, optional
+        Every plan's check before it is used (the arm's joint limits).
+    """
+
+    def __init__(self, spec: TaskSpec, config: ExecutorConfig,
+                 plan_check: PlanCheck | None) -> None:
+        self.spec = spec
+        self.config = config
+        self._plan_check = plan_check
+        #: Runs the model (None until one is loaded).
+        self.executor: TaskExecutor | None = None
+        self.model: TaskModel | None = None
+        self.model_path = ''
+
+    def load(self, path: str) -> tuple[bool, str]:
+        """Load a model file and use it from the next phase on; return success and why."""
+        try:
+            model = TaskModel.load(path)
+        except ModelError as error:
+            return False, f'model file refused: {error}'
+        try:
+            if self.executor is None:
+                self.executor = TaskExecutor(model, self.spec, self.config)
+                if self._plan_check is not None:
+                    self.executor.set_plan_check(self._plan_check)
+            else:
+                self.executor.set_model(model)
+        except ModelError as error:
+            return False, f'model file {path!r} refused: {error}'
+        self.model = model
+        self.model_path = path
+        return True, f'loaded {path!r}: phases {", ".join(model.phase_names)}'
+
+    def configure(self, **changes: Any) -> None:
+        """Change the executor's settings (ExecutorConfig fields); they apply at once.
+
+        Raises
+        ------
+        ExecutionError
+            On a value ExecutorConfig refuses (nothing changes).
+        """
+        if self.executor is not None:
+            self.executor.configure(**changes)
+            self.config = self.executor.config
+        else:
+            self.config = dataclasses.replace(self.config, **changes)
+
+    def generate(self, request: Any) -> GenerateResult:
+        """Answer a GenerateTrajectory request's fields from the model loaded.
+
+        Raises
+        ------
+        ModelError
+            Without a model, or for a request that is wrong (the message says what).
+        """
+        model = self.model
+        if model is None:
+            raise ModelError('no model loaded: call ~/load_model first')
+        return generate(model, check_generate_request(
+            model, request.phase, np.asarray(request.conditions, dtype=float),
+            float(request.duration), float(request.sample_rate),
+            list(request.final_velocity_names),
+            np.asarray(request.final_velocity_values, dtype=float),
+            list(request.free_conditions)))
