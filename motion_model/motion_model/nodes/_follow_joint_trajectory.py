@@ -35,7 +35,7 @@ class FollowJointTrajectoryClient:
         self.name = name
         self._action = action
         self._on_failure = on_failure
-        self._client = ActionClient(node, action, name)
+        self._client: ActionClient = ActionClient(node, action, name)
         self._latest = 0
         self._response: Future | None = None    # of the latest goal
 
@@ -73,7 +73,7 @@ class FollowJointTrajectoryClient:
         return self._response is None or self._response.done()
 
     def _on_response(self, serial: int, future: Future) -> None:
-        handle = future.result()
+        handle: Any = future.result()
         if not handle.accepted:
             self._fail(serial, 'the controller rejected the trajectory goal')
             return
@@ -81,7 +81,7 @@ class FollowJointTrajectoryClient:
             lambda done: self._on_result(serial, done))
 
     def _on_result(self, serial: int, future: Future) -> None:
-        response = future.result()
+        response: Any = future.result()
         result = response.result
         if response.status == GoalStatus.STATUS_SUCCEEDED and result.error_code == _SUCCESSFUL:
             return

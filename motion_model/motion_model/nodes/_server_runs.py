@@ -119,8 +119,8 @@ class Runs:
         if not ready:
             self._node.get_logger().warning(
                 f'no arm after {host.start_wait_s:g} s (start_wait_s): no '
-                f'{self._outputs.listener()}, '
-                f'or no ee_pose for {host.pose_timeout_s:g} s; starting anyway')
+                f'{self._outputs.listener()}, or no ee_pose for {host.pose_timeout_s:g} s; '
+                'starting anyway')
         try:
             run.serial = self._start(run.phase, run.cycles)
             host.set_ticking()
@@ -199,11 +199,12 @@ class Runs:
     async def _execute(self, goal_handle: Any) -> Any:
         self._goal_accepted = False
         request = goal_handle.request
-        run = self.new(request.phase or None, max(int(request.cycles), 1), goal_handle, Future())
+        done: Future = Future()
+        run = self.new(request.phase or None, max(int(request.cycles), 1), goal_handle, done)
         self.goal = run
         try:
             self.request(run)
-            notice: FinishedNotice = await run.done
+            notice: FinishedNotice = await done
         finally:
             self.goal = None
         result = ExecuteTask.Result(success=notice.success, message=notice.message,

@@ -2,8 +2,8 @@
 
 :class:`ServerTask` holds the task file, the executor's settings, the model file loaded (from
 `model_file` or `~/load_model`) and the :class:`~motion_model.core.execution.TaskExecutor`
-running it, and answers `~/generate_trajectory` from that model.  ROS-free but for its
-messages' fields.
+running it; :func:`answer_load_model` and :func:`answer_generate` answer the server's services
+with it (or without one, before configure).
 """
 
 from __future__ import annotations
@@ -16,9 +16,12 @@ from motion_model.core.execution import ExecutorConfig, PlanCheck, TaskExecutor
 from motion_model.core.requests import check_generate_request, generate, GenerateResult
 from motion_model.core.segmentation import TaskSpec
 from motion_model.core.task_model import TaskModel
+from motion_model.nodes._messages import generated
 import numpy as np
 
-__all__ = ['ServerTask']
+__all__ = ['ServerTask', 'answer_generate', 'answer_load_model']
+
+_UNCONFIGURED = 'the node is unconfigured: configure it first'
 
 
 class ServerTask:
@@ -94,3 +97,42 @@ class ServerTask:
             list(request.final_velocity_names),
             np.asarray(request.final_velocity_values, dtype=float),
             list(request.free_conditions)))
+
+
+def answer_load_model(task: ServerTask | None, logger: Any, request: Any, response: Any) -> Any:
+    """Answer a LoadModel request: the model replaces the task's from the next phase on.
+
+    A file refused (or an empty path, or no task yet) leaves the model loaded before; the
+    answer and a log line say why.
+    """
+    path = request.path
+    if not path:
+        ok, message = False, 'model file refused: empty path'
+    elif task is None:
+        ok, message = False, 'model file refused: the node is unconfigured (configure it first)'
+    else:
+        ok, message = task.load(path)
+    model = None if task is None else task.model
+    if not ok and model is not None:
+        message += '; still using the model loaded before'
+    response.success = ok
+    response.message = message
+    response.phases = list(model.phase_names) if model is not None else []
+    # One call site per severity: rclpy's logger refuses to change it at one site.
+    if ok:
+        logger.info(message)
+    else:
+        logger.warning(message)
+    return response
+
+
+def answer_generate(task: ServerTask | None, request: Any, response: Any) -> Any:
+    """Answer a GenerateTrajectory request (a bad one: success false, with what is wrong)."""
+    try:
+        if task is None:
+            raise ModelError(_UNCONFIGURED)
+        return generated(response, task.generate(request))
+    except (ModelError, ValueError) as error:
+        response.success = False
+        response.message = str(error)
+        return response

@@ -31,12 +31,12 @@ from motion_model.core.segmentation import TaskSpec
 from motion_model.nodes._common import chosen, declare_parameters, default_task_file, fed
 from motion_model.nodes._common import point_to_array, pose_to_array, RELIABLE, run_node
 from motion_model.nodes._common import STREAM_IN, vector3_to_array
-from motion_model.nodes._messages import Epoch, generated, ServerMessages
+from motion_model.nodes._messages import Epoch, ServerMessages
 from motion_model.nodes._server_diagnostics import ServerStats
 from motion_model.nodes._server_outputs import ArmOutputs, joint_space
 from motion_model.nodes._server_parameters import EXECUTOR, OUTPUT_MODE, PARAMETERS
 from motion_model.nodes._server_runs import Runs
-from motion_model.nodes._server_task import ServerTask
+from motion_model.nodes._server_task import answer_generate, answer_load_model, ServerTask
 from motion_model_interfaces.msg import WorldEvent
 from motion_model_interfaces.srv import GenerateTrajectory, LoadModel
 import numpy as np
@@ -99,8 +99,11 @@ class TrajectoryServerNode(LifecycleNode):
         self.create_subscription(PointStamped, 'target', self._on_target, RELIABLE)
         self.create_subscription(Vector3Stamped, 'tracking_error', self._on_tracking_error,
                                  STREAM_IN)
-        self.create_service(GenerateTrajectory, '~/generate_trajectory', self._on_generate)
-        self.create_service(LoadModel, '~/load_model', self._on_load_model)
+        self.create_service(GenerateTrajectory, '~/generate_trajectory',
+                            lambda request, response: answer_generate(self._task, request,
+                                                                      response))
+        self.create_service(LoadModel, '~/load_model', lambda request, response:
+                            answer_load_model(self._task, self.get_logger(), request, response))
         self._runs = Runs(self, self, self._outputs)
         # The tick and the feedback run only while a run waits or runs (see set_ticking):
         # an idle server does nothing at 200 Hz.
@@ -158,8 +161,10 @@ class TrajectoryServerNode(LifecycleNode):
         self._task = ServerTask(spec, config, None if joints is None else joints.check)
         model_file = str(self.get_parameter('model_file').value)
         if model_file:
-            ok, message = self._load(model_file)
-            if not ok:
+            ok, message = self._task.load(model_file)
+            if ok:
+                self.get_logger().info(message)
+            else:
                 self.get_logger().error(f'configure failed: {message}')
                 self._release()
                 return TransitionCallbackReturn.FAILURE
@@ -275,40 +280,6 @@ class TrajectoryServerNode(LifecycleNode):
         except (ExecutionError, TypeError) as error:
             return SetParametersResult(successful=False, reason=str(error))
         return SetParametersResult(successful=True)
-
-    # -- model and services -----------------------------------------------------------------
-    def _load(self, path: str) -> tuple[bool, str]:
-        """Load a model file and use it from the next phase on; return success and why."""
-        if self._task is None:
-            return False, 'model file refused: the node is unconfigured (configure it first)'
-        ok, message = self._task.load(path)
-        if ok:
-            self.get_logger().info(message)
-        return ok, message
-
-    def _on_load_model(self, request: Any, response: Any) -> Any:
-        path = request.path
-        ok, message = self._load(path) if path else (False, 'model file refused: empty path')
-        model = None if self._task is None else self._task.model
-        if not ok and model is not None:
-            message += '; still using the model loaded before'
-        response.success = ok
-        response.message = message
-        response.phases = list(model.phase_names) if model is not None else []
-        if not ok:
-            self.get_logger().warning(message)
-        return response
-
-    def _on_generate(self, request: Any, response: Any) -> Any:
-        if self._task is None:
-            response.success = False
-            response.message = 'the node is unconfigured: configure it first'
-            return response
-        try:
-            return generated(response, self._task.generate(request))
-        except (ModelError, ValueError) as error:
-            response.success, response.message = False, str(error)
-            return response
 
     # -- subscriptions ----------------------------------------------------------------------
     def _in_frame(self, msg: Any, what: str) -> bool:
