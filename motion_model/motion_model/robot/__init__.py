@@ -4,10 +4,13 @@ The robot side, ROS-free: URDF kinematics, joint plans within limits, JTC-style 
 ``kinematics`` reads a chain from a URDF (pinocchio, imported on first use);
 ``differential_ik`` turns a Cartesian plan of the hand (its position, and its orientation when
 one is planned) into a joint trajectory, resolving a redundant arm's self-motion;
-``joint_plan`` checks or retimes it against the joint limits; ``interpolation`` checks and
-follows joint trajectories as ros2_control's JointTrajectoryController does. The simulated
-planar arm's URDF is ``planar_arm_urdf()``; real arms' come from their ``robot_description``,
-or from ``descriptions.example_robot_data()``.
+``joint_plan`` checks or retimes it against the joint limits; ``joint_space`` is the executor's
+plan check on top of them (the task frame placed in the base, the hand's orientation, every row
+and the controller's spline checked, the plan sent carried on, the hold); ``interpolation``
+checks and follows joint trajectories as ros2_control's JointTrajectoryController does;
+``calibration`` finds the tracker's frame in the robot's. The simulated planar arm's URDF is
+``planar_arm_urdf()``; real arms' come from their ``robot_description``, or from
+``descriptions.example_robot_data()``.
 """
 
 import pathlib
@@ -20,12 +23,15 @@ from motion_model.robot.interpolation import (JointState, JointTrajectory,
                                               validate_trajectory)
 from motion_model.robot.joint_plan import (check_limits, joint_torques, JointPlan,
                                            require_within, retime, Violation)
+from motion_model.robot.joint_space import (CheckedPlan, JointSpace, JointSpaceSettings,
+                                            ORIENTATION_MODES, trajectory_rows)
 from motion_model.robot.kinematics import JointLimits, Kinematics
 
 __all__ = ['RobotError', 'ParameterError', 'URDFError', 'ChainError', 'UnreachableError',
            'LimitError', 'TrajectoryError', 'JointLimits', 'Kinematics', 'JointPlan',
            'Violation', 'Orientation', 'Redundancy', 'to_joint_trajectory', 'joint_torques',
-           'check_limits', 'require_within', 'retime',
+           'check_limits', 'require_within', 'retime', 'JointSpace', 'JointSpaceSettings',
+           'CheckedPlan', 'ORIENTATION_MODES', 'trajectory_rows',
            'JointState', 'JointTrajectory', 'JointTrajectoryFollower', 'validate_trajectory',
            'spline_samples',
            'planar_arm_urdf', 'PLANAR_ARM_BASE_LINK', 'PLANAR_ARM_TIP_LINK']
