@@ -13,6 +13,7 @@ import math
 from typing import Any, Optional, Sequence, Tuple
 
 from motion_model import robot
+from motion_model.nodes._common import joint_trajectory_arrays
 import numpy as np
 
 __all__ = ['joint_trajectory_from_msg', 'beyond_limits', 'hand_beyond_limits',
@@ -41,12 +42,7 @@ def joint_trajectory_from_msg(msg: Any, joint_names: Sequence[str]) -> robot.Joi
         What a JointTrajectoryController would refuse the message for (see
         :func:`motion_model.robot.validate_trajectory`).
     """
-    points = msg.points
-    return robot.validate_trajectory(
-        joint_names, list(msg.joint_names),
-        [p.time_from_start.sec + 1e-9 * p.time_from_start.nanosec for p in points],
-        [list(p.positions) for p in points], [list(p.velocities) for p in points],
-        [list(p.accelerations) for p in points])
+    return robot.validate_trajectory(joint_names, *joint_trajectory_arrays(msg))
 
 
 def beyond_limits(msg: Any, kinematics: Any) -> Tuple[int, str]:

@@ -15,8 +15,7 @@ import pathlib
 from typing import Any, Callable, Dict, List, Sequence, Tuple
 
 from geometry_msgs.msg import PointStamped, PoseStamped, Vector3Stamped
-from motion_model.nodes._common import RELIABLE
-from motion_model.nodes.phase_segmenter import PHASE_QOS
+from motion_model.nodes._common import PHASE_QOS, RELIABLE
 from motion_model.testing.soak.checks import (beyond_limits, hand_beyond_limits,
                                               interpolated_peaks)
 from motion_model.testing.soak.schedule import Fault
