@@ -30,7 +30,7 @@ from motion_model.sim.errors import ParameterError
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-__all__ = ['SerialArmParams', 'SerialArm']
+__all__ = ['SerialArmParams', 'SerialArm', 'StreamAcceleration']
 
 FloatArray = NDArray[np.float64]
 #: A joint reference: time [s] after the step's start -> positions [rad], velocities [rad/s],
@@ -281,8 +281,8 @@ class SerialArm:
         The setpoint (its velocity and acceleration feed-forward when given, zero otherwise)
         becomes a joint reference by one sample of the differential inverse kinematics from
         the reference before; the reference moves there over the step (cubic Hermite) and the
-        arm tracks it as in :meth:`track`. A setpoint out of reach keeps the reference before
-        (see :attr:`setpoint_clamped`).
+        arm tracks it as in :meth:`track`. A setpoint out of reach makes the reference go to the
+        nearest reachable pose instead (see :attr:`setpoint_clamped`).
 
         Parameters
         ----------
@@ -313,7 +313,11 @@ class SerialArm:
             q1, qd1, qdd1 = plan.positions[0], plan.velocities[0], plan.accelerations[0]
             clamped = False
         except (RobotError, ParameterError):
-            q1, qd1, qdd1 = q0, np.zeros_like(q0), np.zeros_like(q0)
+            # Out of reach (or too near a singularity): to the nearest pose within the joint
+            # limits, at rest, as a Cartesian controller's damped least squares ends up.
+            rotation_goal = None if orientation is None else orientation.rotations[0]
+            q1 = self.kinematics._solve(x[0], rotation_goal, q0, 1e-6, 1e-6, 0.1, 100)[0]
+            qd1, qdd1 = np.zeros_like(q0), np.zeros_like(q0)
             clamped = True
 
         def reference(s: float) -> tuple[FloatArray, FloatArray, FloatArray]:
@@ -327,6 +331,9 @@ class SerialArm:
 
         self.track(dt, reference)
         self._clamped = self._clamped or clamped
+        if not clamped:
+            # The error is against the setpoint as commanded, not its inverse kinematics.
+            self._setpoint = x[0].copy()
 
     # -- internals --------------------------------------------------------------------------
     def _substep(self, h: float, q_ref: FloatArray, qd_ref: FloatArray,
@@ -354,3 +361,62 @@ class SerialArm:
             qd = np.where(stopped, 0.0, qd)
         self._qdd = (qd - self._qd) / h
         self._q, self._qd = q, qd
+
+
+class StreamAcceleration:
+    """
+    The acceleration of a stamped velocity stream, for a controller's feed-forward.
+
+    What a Cartesian controller that follows a pose and twist stream can know of the
+    acceleration: the difference of successive velocities over their stamps' interval (the
+    acceleration half an interval ago), low-passed with time constant ``time_constant_s``
+    against the jitter of a real stream.  A gap longer than ``max_gap_s`` (or a stamp that
+    goes back) starts the estimate afresh at zero: the velocity before it is too old to
+    difference.
+
+    Parameters
+    ----------
+    time_constant_s : float
+        Time constant of the first-order low-pass [s], >= 0 (0: the raw differences).
+    max_gap_s : float
+        Longest stamp interval that is differenced [s], >= 0.
+
+    """
+
+    def __init__(self, time_constant_s: float, max_gap_s: float) -> None:
+        if not (math.isfinite(time_constant_s) and time_constant_s >= 0.0):
+            raise ParameterError(f'time_constant_s: expected >= 0 [s], got {time_constant_s}')
+        if not (math.isfinite(max_gap_s) and max_gap_s >= 0.0):
+            raise ParameterError(f'max_gap_s: expected >= 0 [s], got {max_gap_s}')
+        self.time_constant_s = time_constant_s
+        self.max_gap_s = max_gap_s
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the stream: zero acceleration until two velocities have come."""
+        self._time = -math.inf
+        self._velocity = np.zeros(3)
+        self._acceleration = np.zeros(3)
+
+    @property
+    def acceleration(self) -> FloatArray:
+        """Return the estimate (3,) [m/s^2] (zero before two velocities close enough)."""
+        return self._acceleration.copy()
+
+    def update(self, t: float, velocity: ArrayLike) -> None:
+        """Take the velocity (3,) [m/s] stamped ``t`` [s]; a stamp seen before is ignored."""
+        v = np.asarray(velocity, dtype=float)
+        if v.shape != (3,) or not np.all(np.isfinite(v)):
+            raise ParameterError(f'velocity: expected three finite values [m/s], got '
+                                 f'{np.asarray(velocity).tolist()}')
+        gap = t - self._time
+        if gap == 0.0:
+            return
+        if 0.0 < gap <= self.max_gap_s:
+            raw = (v - self._velocity) / gap
+            tau = self.time_constant_s
+            share = 1.0 - math.exp(-gap / tau) if tau > 0.0 else 1.0
+            self._acceleration = self._acceleration + share * (raw - self._acceleration)
+        else:
+            self._acceleration = np.zeros(3)
+        self._time, self._velocity = t, v

@@ -36,7 +36,8 @@ def juggling_loop(domain_id, tmp_path, model_file):
     world = RosProcess('juggling_world', domain_id, tmp_path,
                        params_file=config_file('juggling_world.yaml'),
                        params={'catch_height': _mean_condition(model_file, 'catch', 'end.z')})
-    home = [_mean_condition(model_file, 'toss', name) for name in ('start.x', 'start.z')]
+    x, z = (_mean_condition(model_file, 'toss', name) for name in ('start.x', 'start.z'))
+    home = [x, 0.0, z]
     arm = RosProcess('arm_sim', domain_id, tmp_path, params_file=config_file('arm_sim.yaml'),
                      params={'initial_position': home})
     server = RosProcess('trajectory_server', domain_id, tmp_path,

@@ -18,7 +18,9 @@ import yaml
 pytestmark = pytest.mark.timeout(60)
 
 with open(config_file('arm_sim.yaml')) as _file:
-    HOME = np.array(yaml.safe_load(_file)['/arm_sim']['ros__parameters']['initial_position'])
+    # The planar arm's hand [x, z] (y = 0 in its plane).
+    HOME = np.array(yaml.safe_load(_file)['/arm_sim']['ros__parameters']['initial_position'])[
+        [0, 2]]
 GOAL = np.array([0.45, 0.2])
 DURATION = 0.8
 

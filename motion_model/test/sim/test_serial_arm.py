@@ -103,7 +103,7 @@ def test_the_panda_follows_a_setpoint_stream_with_its_orientation(panda):
     position, axes = arm.ee_pose
     assert np.linalg.norm(position - (p0 + [0.1, 0.0, 0.05])) < 2e-3
     assert angle_between(axes, r0) < np.radians(0.5)
-    arm.step(0.004, p0 + [3.0, 0.0, 0.0], rotation=r0)      # out of reach: held, said
+    arm.step(0.004, p0 + [3.0, 0.0, 0.0], rotation=r0)      # out of reach: clamped, said
     assert arm.setpoint_clamped
 
 
