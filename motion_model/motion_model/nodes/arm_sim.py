@@ -54,7 +54,7 @@ TRACK_ORIENTATION = Param('track_orientation', 'auto', "Stream mode: follow the 
                           read_only=True, choices=('auto', 'true', 'false'))
 PARAMETERS: tuple[Param, ...] = DESCRIPTION_PARAMETERS + (
     INPUT_MODE,
-    Param('initial_joint_positions', [0.0], "The joints at rest at start [rad]; [0.0] or []: "
+    Param('initial_joint_positions', [0.0], 'The joints at rest at start [rad]; [0.0] or []: '
           "the middle of each joint's range (0 for a continuous joint); with initial_position "
           'the seed of its inverse kinematics.', read_only=True),
     Param('initial_position', [0.0], 'The hand at rest at start, [x, y, z] in frame_id [m] '
