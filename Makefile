@@ -37,7 +37,8 @@ export PYTHONUNBUFFERED := 1
 BUILD_INPUTS := $(wildcard motion_model_interfaces/msg/*.msg motion_model_interfaces/srv/*.srv \
 	motion_model_interfaces/action/*.action) motion_model_interfaces/CMakeLists.txt \
 	motion_model_interfaces/package.xml motion_model/package.xml motion_model/setup.py \
-	motion_model/setup.cfg $(wildcard motion_model/launch/*.py motion_model/config/*.yaml)
+	motion_model/setup.cfg $(wildcard motion_model/launch/*.py motion_model/config/*.yaml \
+	motion_model/config/robots/*.yaml)
 
 # The vendored sources: each tarball is extracted once into vendor-src/, stamped by its name.
 VENDOR_SRC := vendor-src

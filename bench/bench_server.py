@@ -28,6 +28,7 @@ from typing import Any, Callable
 
 from benchlib import Row
 from motion_model.demo.processes import cpu_seconds
+from motion_model.demo.robots import load_robot
 import numpy as np
 import yaml
 
@@ -113,7 +114,8 @@ def _server(directory: pathlib.Path, domain: int, **params: Any) -> RosProcess:
     # for a controller executing a trajectory sent earlier: 50 ms of it stay as they were).
     return RosProcess('trajectory_server', domain, directory,
                       params_file=config_file('trajectory_server.yaml'),
-                      params={'model_file': model_file, 'task_file': task_file,
+                      params={**load_robot('planar').node_parameters('trajectory_server'),
+                              'model_file': model_file, 'task_file': task_file,
                               'start_wait_s': 0.0, 'output_mode': 'stream',
                               'handoff_lead_s': 0.0, **params})
 

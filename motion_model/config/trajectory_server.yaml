@@ -73,18 +73,42 @@
     # the last; the controller interpolates quintic splines between them. Read only.
     trajectory_rate_hz: 50.0
     # The arm's URDF as XML text (as robot_state_publisher and ros2_control take it); '': read
-    # robot_description_file. Read only.
+    # robot_description_file; both '': the robot_description topic (transient local, as
+    # robot_state_publisher publishes it). There is no default arm: without one the server does
+    # not configure (the simulated launch and `make demo` pass the planar arm's). Read only.
     robot_description: ''
-    # The arm's URDF file when robot_description is ''; '': the installed package's
-    # urdf/planar_arm.urdf (the simulated arm). Read only.
     robot_description_file: ''
-    # URDF link of frame_id (the root of the chain) and the link that follows the plan. Read
+    # URDF link at the root of the chain and the link that follows the plan (required). Read
     # only.
     base_link: base_link
-    tip_link: hand
+    tip_link: ''
     # The chain's joints in the order the trajectories list them; ['']: the URDF chain order.
     # Read only.
     joint_names: ['']
+    # Joint acceleration limits [rad/s^2] in joint_names order (a URDF has none: e.g. the
+    # manufacturer's); [0.0]: none. Read only.
+    acceleration_limits: [0.0]
+    # Check every row's rigid-body torques (the URDF's inertias) against its effort limits.
+    # Read only.
+    check_effort: true
+    # The arm controller's update rate [Hz]: the quintic spline it plays between the points of
+    # a trajectory is sampled at it and checked against the joint limits. Read only.
+    controller_rate_hz: 1000.0
+    # The hand's orientation in the plans: hold (the one it has when a run starts), fixed
+    # (orientation_quaternion, in frame_id), free (the position alone), auto (hold on six
+    # joints or more, else free). Read only.
+    orientation: auto
+    orientation_quaternion: [0.0, 0.0, 0.0, 1.0]
+    # Pose of base_link in frame_id [x, y, z, roll, pitch, yaw] [m, rad]: where the
+    # demonstrated task is in front of the robot. Read only.
+    base_pose: [0.0, 0.0, 0.0, 0.0, 0.0, 0.0]
+    # The self-motion of a redundant arm pulls towards this posture [rad] ([0.0]: where each
+    # run starts) at posture_gain [1/s], in the null space only. Read only.
+    rest_posture: [0.0]
+    posture_gain: 1.0
+    # A plan whose weakest direction the hand can move along at less than this with every
+    # joint at its speed limit is refused as too near a singularity [m/s]. Read only.
+    singularity_guard_mps: 0.02
     # A plan that breaks a joint limit or the hand's max_velocity or max_acceleration is
     # re-timed at most this many times slower (a replan: the rest of the phase), else refused
     # (never sent). Read only.

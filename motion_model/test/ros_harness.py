@@ -23,16 +23,22 @@ from typing import Any
 
 from motion_model.demo.domain_ids import claim_domain_id
 from motion_model.demo.processes import executable, NodeProcess, ros_env
+from motion_model.demo.robots import load_robot
 import pytest
 
-__all__ = ['RosProcess', 'executable', 'ros_env', 'config_file', 'TopicCollector', 'spin_once',
-           'spin_for', 'wait_for', 'call_service', 'assert_held', 'signal_and_settle', 'domain_id',
-           'ros_node']
+__all__ = ['RosProcess', 'executable', 'ros_env', 'config_file', 'robot_parameters',
+           'TopicCollector', 'spin_once', 'spin_for', 'wait_for', 'call_service', 'assert_held',
+           'signal_and_settle', 'domain_id', 'ros_node']
 
 
 def _unique_domain_id() -> int:
     """Return a ROS_DOMAIN_ID that this process holds until it exits (outside a fixture)."""
     return claim_domain_id(keep=True).domain
+
+
+def robot_parameters(node: str, robot: str = 'planar') -> dict[str, Any]:
+    """Return the parameters `node` takes from a robot definition (config/robots/<robot>)."""
+    return load_robot(robot).node_parameters(node)
 
 
 def config_file(name: str) -> str:

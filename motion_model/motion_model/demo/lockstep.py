@@ -207,6 +207,10 @@ def parse_args(argv: Optional[Sequence[str]]) -> argparse.Namespace:
     parser.add_argument('--seed', type=int, default=0, help="the server's seed")
     parser.add_argument('--mode', choices=('trajectory', 'stream'), default='trajectory',
                         help='whole-phase trajectories or the setpoint stream')
+    parser.add_argument('--task', default=None,
+                        help="the model's task file (default: the package's juggling task)")
+    parser.add_argument('--robot', default='planar',
+                        help='the arm: a name of config/robots/ or a robot definition YAML')
     parser.add_argument('--log', default=None, help='write the run log (JSON) here')
     return parser.parse_args(argv)
 
@@ -214,7 +218,8 @@ def parse_args(argv: Optional[Sequence[str]]) -> argparse.Namespace:
 def main(argv: Optional[Sequence[str]] = None) -> int:
     """Console script ``juggling_sim``: a lockstep run with a model; print its summary."""
     args = parse_args(sys.argv[1:] if argv is None else argv)
-    overrides = loop_config.loop_overrides(pathlib.Path(args.model), args.seed)
+    overrides = loop_config.loop_overrides(pathlib.Path(args.model), args.seed, args.task,
+                                           args.robot)
     overrides['trajectory_server']['output_mode'] = args.mode
     overrides['arm_sim']['input_mode'] = args.mode
     started = time.monotonic()

@@ -12,16 +12,20 @@ import argparse
 from dataclasses import dataclass
 import pathlib
 import sys
-from typing import Any, Callable, Dict, Optional, Sequence, Tuple
+from typing import Any, Callable, Dict, Optional, Sequence
 
 from ament_index_python.packages import get_package_share_directory
-from motion_model import robot
+from motion_model import robot as robot_module
+from motion_model.core.retarget import Retarget
 from motion_model.core.segmentation import TaskSpec
 from motion_model.demo.domain_ids import claim_domain_id, DomainIdError
+from motion_model.demo.robots import load_robot
+from motion_model.sim.world import WorldParams
 import yaml
 
 __all__ = ['config_dir', 'default_bag', 'default_task', 'yaml_parameters', 'loop_overrides',
-           'arm_kinematics', 'arm_geometry', 'LoopCommand', 'add_loop_arguments',
+           'world_parameters', 'retargeted_world', 'arm_kinematics', 'LoopCommand',
+           'add_loop_arguments',
            'with_loop_defaults', 'run_domain_id']
 
 
@@ -61,45 +65,48 @@ def yaml_parameters(node: str, directory: Optional[pathlib.Path] = None) -> Dict
     return dict(section.get('ros__parameters', {}) or {})
 
 
-def loop_overrides(model_path: pathlib.Path, seed: int,
-                   task: Optional[str] = None) -> Dict[str, Dict[str, Any]]:
+def loop_overrides(model_path: pathlib.Path, seed: int, task: Optional[str] = None,
+                   robot: str = 'planar') -> Dict[str, Dict[str, Any]]:
     """Return the demo's parameter overrides of the loop's nodes, per node name.
 
-    Only the model, the task it was trained for and the seed: where the arm starts and the
-    height the world predicts the catch at come from config/ (the bundled model's means), the
-    configuration juggling_sim.launch.py uses too.
+    The model, the task it was trained for, the seed, and the robot's (config/robots/): its
+    URDF and chain for the arm and the server, where the arm starts, and for a retargeted task
+    the world scaled with it (:meth:`motion_model.sim.world.WorldParams.retargeted`). The rest
+    comes from config/<node>.yaml, the configuration juggling_sim.launch.py uses too.
     """
     task_file = pathlib.Path(task) if task else default_task()
     TaskSpec.load(task_file)    # a bad task file fails here, before any process starts
-    return {
-        'juggling_world': {},
-        'arm_sim': {},
-        'trajectory_server': {'model_file': str(model_path.resolve()),
-                              'task_file': str(task_file.resolve()), 'seed': seed}}
+    definition = load_robot(robot)
+    overrides = {node: definition.node_parameters(node) for node in
+                 ('juggling_world', 'arm_sim', 'trajectory_server')}
+    overrides['trajectory_server'].update(model_file=str(model_path.resolve()),
+                                          task_file=str(task_file.resolve()), seed=seed)
+    # The world estimates the hand's motion with the task's filter: the robot's task file.
+    overrides['juggling_world'].setdefault('task_file', str(task_file.resolve()))
+    if definition.retarget is not None:
+        world = {**world_parameters(), **overrides['juggling_world']}
+        overrides['juggling_world'].update(retargeted_world(world, definition.retarget))
+    return overrides
 
 
-def arm_kinematics() -> Tuple[robot.Kinematics, str]:
-    """Return the simulated arm's :class:`motion_model.robot.Kinematics` and its elbow branch.
-
-    Read from config/arm_sim.yaml: its URDF (the installed planar_arm.urdf unless it names
-    another), base and tip links, the configuration the loop's arm_sim runs with.
-    """
-    arm = yaml_parameters('arm_sim')
-    kinematics = robot.Kinematics.from_urdf(
-        str(arm.get('robot_description_file') or robot.planar_arm_urdf()),
-        str(arm.get('base_link', 'base_link')), str(arm.get('tip_link', 'hand')))
-    return kinematics, str(arm.get('elbow', 'up'))
+def world_parameters() -> Dict[str, Any]:
+    """Return config/juggling_world.yaml's parameters."""
+    return yaml_parameters('juggling_world')
 
 
-def arm_geometry() -> Tuple[Tuple[float, float], str]:
-    """Return the simulated arm's link lengths [m] (from its URDF) and its elbow branch."""
-    # Imported here: the node module imports rclpy, which `motion-model --help` (it imports
-    # this module) has no need of; top-level once urdf_geometry leaves the node (issue 18).
-    from motion_model.nodes.arm_sim import urdf_geometry
+def retargeted_world(parameters: Dict[str, Any], retarget: Retarget) -> Dict[str, Any]:
+    """Return the world's parameters that a retargeted task scales (gravity among them)."""
+    fields = {name: parameters[name] for name in WorldParams.UNITS
+              if name in parameters and name != 'gravity'}
+    scaled = WorldParams(**fields).retargeted(retarget)
+    return {name: getattr(scaled, name) for name in WorldParams.UNITS}
 
-    kinematics, elbow = arm_kinematics()
-    lengths = urdf_geometry(kinematics)['link_lengths']
-    return (float(lengths[0]), float(lengths[1])), elbow
+
+def arm_kinematics(robot: str = 'planar') -> robot_module.Kinematics:
+    """Return a robot's :class:`motion_model.robot.Kinematics`, as its definition names it."""
+    definition = load_robot(robot)
+    return robot_module.Kinematics.from_urdf(definition.urdf, definition.base_link,
+                                             definition.tip_link)
 
 
 # -- the command line of the demo and the soak ------------------------------------------------

@@ -3,9 +3,8 @@
 It subscribes only what it reports: the hand (``ee_pose``), the desired path (in trajectory
 mode the server's ``cartesian_trajectory``, where a later message replaces the rest of the
 previous one from its first point's time; in stream mode ``setpoint``), the arm's
-``tracking_error``, the ``ball``, the ``phase`` marks and the world's ``events``. The
-arm's joint angles (for the GIF) are computed from the hand by inverse kinematics
-(:func:`motion_model.demo.pictures.with_joints_from_hand`), not recorded. The
+``tracking_error`` and ``joint_states`` (for the GIF), the ``ball``, the ``phase`` marks and
+the world's ``events``. The
 :class:`Recorder` serves both modes: on the :class:`Monitor`'s node, in a context of its own
 watching the processes, or on one more node of the lockstep simulation's executor.
 """
@@ -25,6 +24,7 @@ import numpy as np
 import rclpy
 from rclpy.action import ActionClient
 from rclpy.qos import QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import MultiDOFJointTrajectory
 
 __all__ = ['Recorder', 'Monitor']
@@ -70,6 +70,8 @@ class Recorder:
         sub(Vector3Stamped, 'tracking_error',
             self._recorder('tracking_error', lambda m: m.vector), stream)
         sub(PointStamped, 'ball', self._recorder('ball', lambda m: m.point), stream)
+        self.joint_rows: List[Tuple[float, ...]] = []
+        sub(JointState, 'joint_states', self._on_joints, stream)
         sub(PhaseEvent, 'phase', self._on_phase, marks)
         sub(WorldEvent, 'events', self._on_event, marks)
         self.action: Any = ActionClient(node, ExecuteTask, '/trajectory_server/execute_task')
@@ -83,6 +85,9 @@ class Recorder:
             xyz = xyz_of(msg)
             rows.append((stamp.sec + 1e-9 * stamp.nanosec, xyz.x, xyz.z))
         return record
+
+    def _on_joints(self, msg: Any) -> None:
+        self.joint_rows.append((self._time(msg.header), *msg.position))
 
     def _on_plan(self, msg: Any) -> None:
         """Record a Cartesian plan: it replaces the rest of the previous one from its start."""
@@ -136,8 +141,12 @@ class Recorder:
             array = np.asarray(rows[first:], dtype=float).reshape(-1, 3)
             return series(array[:, 0], array[:, 1:], topic)
 
+        joint_rows = [row for row in self.joint_rows if row[0] >= since]
+        joints = np.asarray(joint_rows, dtype=float).reshape(len(joint_rows), -1)
         return RunLog(ee=xz('ee_pose'), setpoint=xz('setpoint'),
                       tracking_error=xz('tracking_error'), ball=xz('ball'),
+                      joints=series(joints[:, 0], joints[:, 1:], 'joints') if joint_rows
+                      else RunLog().joints,
                       phases=[PhaseMark(t, p, k, r) for t, p, k, r in self.phases
                               if k in ('start', 'end') and t >= since],
                       events=[EventMark(t, n, np.array(p), np.array(v))

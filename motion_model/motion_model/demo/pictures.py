@@ -1,8 +1,8 @@
 """The pictures of a juggling run: its paths over the demonstrations (Fig. 3) and a GIF.
 
 :func:`plot_trajectories` draws the robot's trajectories over the demonstrations, like Fig. 3
-of the paper; :func:`animate_run` an animated GIF of the arm juggling, its joint angles
-computed from the hand's path (:func:`with_joints_from_hand`). Both read a
+of the paper; :func:`animate_run` an animated GIF of the arm juggling, seen from the side (any
+arm: its joints as the arm reported them, through its URDF's forward kinematics). Both read a
 :class:`motion_model.demo.run_log.RunLog`. matplotlib is imported only when a picture is drawn:
 importing it takes 0.8 s (on a busy 2-core EPYC, where all of `motion-model --help` takes 3 s),
 which `motion-model --help` (it imports the demo) and a `--no-pictures` run would pay for
@@ -11,19 +11,18 @@ nothing.
 
 from __future__ import annotations
 
-import dataclasses
+from collections.abc import Callable
 import math
 import pathlib
-from typing import Dict, List, Mapping, Optional, Sequence, Tuple, Union
+from typing import Dict, List, Mapping, Optional, Sequence, Union
 
 from motion_model.demo.metrics import phase_intervals
-from motion_model.demo.run_log import AnalysisError, RunLog, series
+from motion_model.demo.run_log import AnalysisError, RunLog
 from motion_model.demo.shape import Demonstration
-from motion_model.sim.arm import inverse_kinematics
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-__all__ = ['plot_trajectories', 'animate_run', 'arm_points', 'with_joints_from_hand']
+__all__ = ['plot_trajectories', 'animate_run', 'arm_points']
 
 FloatArray = NDArray[np.float64]
 PathLike = Union[str, pathlib.Path]
@@ -117,33 +116,29 @@ def plot_trajectories(path: PathLike, demonstrations: Mapping[str, Sequence[Demo
     fig.savefig(path)
 
 
-def arm_points(joint_positions: ArrayLike, link_lengths: Tuple[float, float]) -> FloatArray:
+def arm_points(joint_positions: ArrayLike, chain: Callable[[FloatArray], FloatArray]
+               ) -> FloatArray:
     """
-    Shoulder, elbow and hand of the planar arm, for drawing.
+    Return the arm's joints in the x-z plane of the task frame, to draw it from the side.
 
     Parameters
     ----------
-    joint_positions : array_like, shape (2,) or (k, 2)
-        Shoulder and elbow angles [rad] (see :mod:`motion_model.sim.arm`).
-    link_lengths : tuple of float
-        ``(l1, l2)`` [m].
+    joint_positions : array_like, shape (n,) or (k, n)
+        Joint positions [rad].
+    chain : callable
+        ``chain(q)`` returns the base, each joint and the hand, shape (m, 3) [m] in the task
+        frame (e.g. a :meth:`motion_model.robot.Kinematics.chain_points` moved by the base's
+        pose).
 
     Returns
     -------
-    ndarray, shape (3, 2) or (k, 3, 2)
-        ``[x, z]`` of the shoulder (the origin), the elbow and the hand [m].
+    ndarray, shape (m, 2) or (k, m, 2)
+        ``[x, z]`` from the base to the hand [m].
 
     """
     q = np.asarray(joint_positions, dtype=float)
     single = q.ndim == 1
-    q = np.atleast_2d(q)
-    if q.shape[1] != 2:
-        raise AnalysisError(f'joint_positions: expected shape (2,) or (k, 2), got {q.shape}')
-    l1, l2 = link_lengths
-    elbow = l1 * np.column_stack([np.cos(q[:, 0]), np.sin(q[:, 0])])
-    hand = elbow + l2 * np.column_stack([np.cos(q[:, 0] + q[:, 1]),
-                                         np.sin(q[:, 0] + q[:, 1])])
-    points = np.stack([np.zeros_like(elbow), elbow, hand], axis=1)
+    points = np.array([chain(row)[:, [0, 2]] for row in np.atleast_2d(q)])
     return points[0] if single else points
 
 
@@ -157,7 +152,7 @@ def _phase_at(log: RunLog, t: float) -> str:
     return current
 
 
-def animate_run(path: PathLike, log: RunLog, link_lengths: Tuple[float, float],
+def animate_run(path: PathLike, log: RunLog, chain: Callable[[FloatArray], FloatArray],
                 start: float, end: float, fps: int = 12, trail_s: float = 0.6,
                 size_px: int = 300, phase_order: Sequence[str] = ()) -> int:
     """
@@ -172,8 +167,8 @@ def animate_run(path: PathLike, log: RunLog, link_lengths: Tuple[float, float],
         The GIF to write.
     log : RunLog
         The run; needs joint states.
-    link_lengths : tuple of float
-        ``(l1, l2)`` of the arm [m].
+    chain : callable
+        The arm's points from its joints (see :func:`arm_points`).
     start, end : float
         Time span to show [s] (on the log's clock).
     fps : int
@@ -209,21 +204,23 @@ def animate_run(path: PathLike, log: RunLog, link_lengths: Tuple[float, float],
     ax = fig.add_axes((0.0, 0.0, 1.0, 1.0))
     frames = np.arange(start, end, 1.0 / fps)
     # Frame everything that moves in the shown span (arm, ball), on a square canvas.
-    drawn = [arm_points(log.joints.at(frames), link_lengths).reshape(-1, 2)]
+    arms = arm_points(log.joints.at(frames), chain)
+    drawn = [arms.reshape(-1, 2)]
     if log.ball.times.size:
         drawn.append(log.ball.at(frames))
     extent = np.concatenate(drawn)
-    # A ball thrown far out would shrink the arm to nothing: stay near its reach.
-    reach = link_lengths[0] + link_lengths[1] + 0.1
-    low = np.maximum(extent.min(axis=0) - 0.06, -reach)
-    high = np.minimum(extent.max(axis=0) + 0.06, reach)
+    # A ball thrown far out would shrink the arm to nothing: stay near what the arm spans.
+    base = arms[0, 0]
+    reach = float(np.max(np.linalg.norm(arms - base, axis=2))) + 0.1
+    low = np.maximum(extent.min(axis=0) - 0.06, base - reach)
+    high = np.minimum(extent.max(axis=0) + 0.06, base + reach)
     half = 0.5 * float(np.max(high - low))
     centre = 0.5 * (low + high)
     ax.set_xlim(centre[0] - half, centre[0] + half)
     ax.set_ylim(centre[1] - half, centre[1] + half)
     ax.set_aspect('equal')
     ax.set_axis_off()
-    ax.plot([0.0], [0.0], marker='^', ms=10, color='0.5', zorder=1)
+    ax.plot([base[0]], [base[1]], marker='^', ms=10, color='0.5', zorder=1)
     arm_line, = ax.plot([], [], color='0.3', lw=4, solid_capstyle='round', marker='o', ms=4,
                         mfc='0.1')
     trail = [ax.plot([], [], color=colours.get(p, 'k'), lw=1.2)[0] for p in phase_order]
@@ -234,7 +231,7 @@ def animate_run(path: PathLike, log: RunLog, link_lengths: Tuple[float, float],
     writer = PillowWriter(fps=fps)
     with writer.saving(fig, str(path), dpi):
         for t in frames:
-            points = arm_points(log.joints.at(t), link_lengths)
+            points = arm_points(log.joints.at(t), chain)
             arm_line.set_data(points[:, 0], points[:, 1])
             for line, phase in zip(trail, phase_order):
                 xs: List[float] = []
@@ -256,30 +253,3 @@ def animate_run(path: PathLike, log: RunLog, link_lengths: Tuple[float, float],
             label.set_text(f't = {t - start:4.1f} s  {_phase_at(log, t)}')
             writer.grab_frame()
     return int(frames.size)
-
-
-def with_joints_from_hand(log: RunLog, link_lengths: Tuple[float, float],
-                          elbow: str = 'up') -> RunLog:
-    """Return `log` with its joint angles computed from the hand path by inverse kinematics.
-
-    Parameters
-    ----------
-    log : RunLog
-        A run without joint states; its hand path ``log.ee`` ([x, z] [m]) is within reach.
-    link_lengths : tuple of float
-        The arm's two link lengths [m].
-    elbow : {'up', 'down'}
-        The arm's elbow configuration (arm_sim's ``elbow`` parameter).
-
-    Returns
-    -------
-    RunLog
-        The same run, ``joints`` (k, 2) [rad] at the hand's sample times.
-    """
-    points = np.asarray(log.ee.values, dtype=float).reshape(-1, 2)
-    # The hand came from the arm's forward kinematics: within reach but for rounding.
-    radius = np.linalg.norm(points, axis=1, keepdims=True)
-    reach = (abs(link_lengths[0] - link_lengths[1]) + 1e-9, sum(link_lengths) - 1e-9)
-    points = points * (np.clip(radius, *reach) / np.maximum(radius, 1e-12))
-    q = np.array([inverse_kinematics(p, link_lengths, elbow) for p in points]).reshape(-1, 2)
-    return dataclasses.replace(log, joints=series(log.ee.times, q, 'joints'))

@@ -34,15 +34,17 @@ from typing import Any, Dict, List, Optional, Sequence, Tuple, TYPE_CHECKING
 
 from motion_model.core import ModelError, TaskModel
 from motion_model.core.execution import ExecutionError, TaskExecutor
-from motion_model.core.segmentation import segment_recording, TaskSpec
+from motion_model.core.segmentation import retargeted, segment_recording, TaskSpec
 from motion_model.demo import loop_config, pictures
 from motion_model.demo.metrics import (cycle_metrics, demonstrated_catch_range, quality_targets,
                                        summarize)
 from motion_model.demo.processes import cpu_seconds, NodeProcess
 from motion_model.demo.report_text import cycle_line, summary_line, target_lines
+from motion_model.demo.robots import load_robot, RobotDefinition, RobotError
 from motion_model.demo.run_log import longest_gaps, save_log
 from motion_model.demo.shape import ShapeTemplate
-from motion_model.training.pipeline import load_recordings
+from motion_model.robot.joint_space import base_transform
+from motion_model.training.pipeline import load_recordings, retargeted_recording
 from motion_model.training.train_task import train_task, TRAINING_ERRORS
 import yaml
 
@@ -75,6 +77,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--cycles', type=int, default=20, help='juggling cycles')
     parser.add_argument('--seed', type=int, default=0,
                         help="seed of the server's random targets and durations")
+    parser.add_argument('--robot', default='planar',
+                        help='the arm: a name of config/robots/ (planar, panda, ur5) or a '
+                        'robot definition YAML; a retargeted one juggles the task scaled onto '
+                        'it')
     parser.add_argument('--mode', choices=('trajectory', 'stream'), default='trajectory',
                         help='how the server sends the plan and the arm takes it: whole '
                         'phases (JointTrajectory) or the 200 Hz setpoint stream')
@@ -98,6 +104,31 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def _check(parser: argparse.ArgumentParser, args: argparse.Namespace) -> None:
     if args.cycles < 1:
         parser.error('--cycles must be at least 1')
+    try:
+        load_robot(args.robot)
+    except RobotError as error:
+        parser.error(f'--robot: {error}')
+
+
+def robot_task(args: argparse.Namespace, out: pathlib.Path) -> RobotDefinition:
+    """Point ``args.task`` at the task the robot runs: the demonstrated one, or retargeted.
+
+    A retargeted robot's task file is written to ``out/<robot>_task.yaml``: the demonstrated
+    task with every number scaled by its unit and the mapping recorded, which training applies
+    to the recording (:mod:`motion_model.core.retarget`).
+    """
+    definition = load_robot(args.robot)
+    if definition.retarget is not None:
+        spec = TaskSpec.load(args.task)
+        scaled = retargeted(spec, definition.retarget, name=f'{spec.name}_{definition.name}')
+        path = out / f'{definition.name}_task.yaml'
+        path.write_text(yaml.safe_dump(scaled.to_dict(), sort_keys=False))
+        r = definition.retarget
+        print(f'{definition.name}: the task retargeted ({path}): lengths x{r.scale:.3g}, '
+              f'durations x{r.time_scale:.3g}, speeds x{r.velocity_scale:.3g}, accelerations '
+              f'and gravity x{r.acceleration_scale:.3g}')
+        args.task = str(path)
+    return definition
 
 
 # -- 1. training -----------------------------------------------------------------------------
@@ -127,6 +158,8 @@ def demonstrations_from_bag(args: argparse.Namespace) -> Tuple[Dict[str, Any], T
     demos: Dict[str, List[Any]] = {p.name: [] for p in spec.phases}
     for rec in load_recordings([args.bag], pose_topic=spec.pose_topic,
                                events_topic=spec.events_topic, progress=False):
+        if spec.retarget is not None:
+            rec = retargeted_recording(rec, spec.retarget)       # as training maps it
         for segment in segment_recording(spec, rec.times, rec.positions, rec.events):
             if segment.valid:
                 demos[segment.phase].append((segment.times - segment.times[0],
@@ -356,8 +389,7 @@ def run_loop(args: argparse.Namespace, out: pathlib.Path, model_path: pathlib.Pa
             # Cut as the robot's phase is cut (see demo.shape: one shape distance for both).
             templates[name] = ShapeTemplate.from_demonstrations(
                 name, phase_demos, end_radius=_end_radius(spec, name))
-    link_lengths, elbow = loop_config.arm_geometry()
-    overrides = loop_config.loop_overrides(model_path, args.seed, args.task)
+    overrides = loop_config.loop_overrides(model_path, args.seed, args.task, args.robot)
     overrides['trajectory_server']['output_mode'] = args.mode
     overrides['arm_sim']['input_mode'] = args.mode
     for node, name, value in args.set:
@@ -386,10 +418,9 @@ def run_loop(args: argparse.Namespace, out: pathlib.Path, model_path: pathlib.Pa
             f'{summary.shape_distance * 1e3:.1f} mm'))
         shown = metrics[:max(1, args.gif_cycles)]
         gif = out / 'demo_juggling.gif'
-        frames = pictures.animate_run(gif, pictures.with_joints_from_hand(log, link_lengths,
-                                                                          elbow),
-                                      link_lengths, shown[0].start, shown[-1].end,
-                                      fps=args.fps, phase_order=phase_order)
+        frames = pictures.animate_run(gif, log, _chain(args.robot, overrides['arm_sim']),
+                                      shown[0].start, shown[-1].end, fps=args.fps,
+                                      phase_order=phase_order)
         print(f'wrote {png} and {gif} ({frames} frames, {gif.stat().st_size / 1e3:.0f} kB) in '
               f'{time.monotonic() - t_pictures:.1f} s')
     for line in _targets(spec, model_path, demos, templates, metrics, summary, args.cycles):
@@ -410,6 +441,13 @@ def run_loop(args: argparse.Namespace, out: pathlib.Path, model_path: pathlib.Pa
         print(f'demo: the server did not complete the run: {result.message}', file=sys.stderr)
         return 1
     return 0
+
+
+def _chain(robot: str, arm: Dict[str, Any]) -> Any:
+    """Return the arm's points in the task frame from its joints, for the GIF."""
+    kinematics = loop_config.arm_kinematics(robot)
+    rotation, translation = base_transform(arm.get('base_pose', [0.0] * 6))
+    return lambda q: kinematics.chain_points(q) @ rotation.T + translation
 
 
 def _end_radius(spec: TaskSpec, phase: str) -> Optional[float]:
@@ -451,6 +489,7 @@ def run(args: argparse.Namespace) -> int:
     signal.signal(signal.SIGINT, INTERRUPT.handle)
     signal.signal(signal.SIGTERM, INTERRUPT.handle)
     try:
+        robot_task(args, out)
         if args.model is None:
             model_path, demos, phase_order = train(args, out)
         else:

@@ -167,7 +167,7 @@ class RunLog:
     tracking_error : Series
         Setpoint minus hand ``[x, z]`` (k, 2) [m], as the arm reports it.
     joints : Series
-        Joint positions (k, 2) [rad] (shoulder, elbow).
+        Joint positions (k, n) [rad] as the arm's ``joint_states`` report them (any n).
     ball : Series
         Ball position ``[x, z]`` (k, 2) [m].
     phases : list of PhaseMark
@@ -190,11 +190,14 @@ class RunLog:
 
     def __post_init__(self) -> None:
         """Check the shapes and sort the marks by time."""
-        for name in ('ee', 'setpoint', 'tracking_error', 'joints', 'ball'):
+        for name in ('ee', 'setpoint', 'tracking_error', 'ball'):
             value = getattr(self, name)
             if value.values.ndim != 2 or value.values.shape[1] != 2:
                 raise AnalysisError(f'RunLog.{name}: expected values of shape (k, 2), got '
                                     f'{value.values.shape}')
+        if self.joints.values.ndim != 2 or self.joints.values.shape[1] < 1:
+            raise AnalysisError(f'RunLog.joints: expected values of shape (k, n), got '
+                                f'{self.joints.values.shape}')
         for mark in self.phases:
             if mark.kind not in ('start', 'end'):
                 raise AnalysisError(f"RunLog.phases: kind must be 'start' or 'end', got "
@@ -266,9 +269,11 @@ def load_log(path: PathLike) -> RunLog:
     """
     try:
         doc = json.loads(pathlib.Path(path).read_text())
-        parts = {name: series(doc[name]['times'], np.asarray(doc[name]['values'],
-                                                             dtype=float).reshape(-1, 2), name)
-                 for name in _SERIES}
+        # Each series keeps its width: (k, 2) for the x-z streams, (k, n) for the joints.
+        parts = {name: series(doc[name]['times'], np.asarray(
+            doc[name]['values'], dtype=float).reshape(len(doc[name]['times']), -1)
+            if doc[name]['times'] else np.zeros((0, 2)), name)
+            for name in _SERIES}
         phases = [PhaseMark(float(t), str(p), str(k), str(r)) for t, p, k, r in doc['phases']]
         events = [EventMark(float(t), str(n), np.asarray(p, dtype=float),
                             np.asarray(v, dtype=float)) for t, n, p, v in doc['events']]

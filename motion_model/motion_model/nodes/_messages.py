@@ -15,6 +15,7 @@ from builtin_interfaces.msg import Duration
 from geometry_msgs.msg import Point, PoseStamped, Transform, Twist, TwistStamped
 from motion_model.core.execution import PhaseNotice
 from motion_model.core.requests import GenerateResult
+from motion_model.core.rotations import matrix_to_quaternion
 from motion_model.robot import JointPlan
 from motion_model_interfaces.msg import PhaseEvent
 from nav_msgs.msg import Path
@@ -88,7 +89,8 @@ class ServerMessages:
         self._twist.header.frame_id = frame_id
 
     def trajectories(self, times: np.ndarray, positions: np.ndarray, velocities: np.ndarray,
-                     accelerations: np.ndarray, joint: JointPlan | None
+                     accelerations: np.ndarray, joint: JointPlan | None,
+                     rotations: np.ndarray | None = None
                      ) -> tuple[MultiDOFJointTrajectory, JointTrajectory | None]:
         """Return the hand's plan rows and their joint plan as trajectory messages.
 
@@ -101,16 +103,22 @@ class ServerMessages:
             The hand's [m], [m/s], [m/s^2].
         joint : JointPlan or None
             The same rows in joint space (k points), or None: no joint trajectory.
+        rotations : ndarray, shape (k, 3, 3), optional
+            The hand's planned axes in frame_id at the rows (None: the identity).
         """
         start = float(times[0])
         offsets = [duration_msg(s) for s in (times - start).tolist()]
         cartesian = self._cartesian(start)
+        quaternions = (np.tile([0.0, 0.0, 0.0, 1.0], (times.shape[0], 1)) if rotations is None
+                       else matrix_to_quaternion(rotations))
         points = []
-        for offset, p, v, a in zip(offsets, positions.tolist(), velocities.tolist(),
-                                   accelerations.tolist()):
+        for offset, p, v, a, q in zip(offsets, positions.tolist(), velocities.tolist(),
+                                      accelerations.tolist(), quaternions.tolist()):
             transform, velocity, acceleration = Transform(), Twist(), Twist()
             tr, lv, la = transform.translation, velocity.linear, acceleration.linear
             tr.x, tr.y, tr.z = p
+            r = transform.rotation
+            r.x, r.y, r.z, r.w = q
             lv.x, lv.y, lv.z = v
             la.x, la.y, la.z = a
             points.append(MultiDOFJointTrajectoryPoint(
@@ -131,18 +139,22 @@ class ServerMessages:
         return cartesian, msg
 
     def holds(self, t: float, ahead_s: float, position: np.ndarray, joint_names: list[str],
-              joints: np.ndarray | None
+              joints: np.ndarray | None, rotation: np.ndarray | None = None
               ) -> tuple[MultiDOFJointTrajectory, JointTrajectory | None]:
         """Return one-point trajectories that stop the hand at `position` and the joints there.
 
-        Stamped `t` [s], the point `ahead_s` later, zero velocity and acceleration; the joint
-        one only with `joints` [rad] (None: no joint trajectory).
+        Stamped `t` [s], the point `ahead_s` later, zero velocity and acceleration, the hand's
+        axes `rotation` (3, 3) (None: the identity); the joint one only with `joints` [rad]
+        (None: no joint trajectory).
         """
         offset = duration_msg(ahead_s)
         cartesian = self._cartesian(t)
         transform = Transform()
         transform.translation.x, transform.translation.y, transform.translation.z = \
             position.tolist()
+        if rotation is not None:
+            r = transform.rotation
+            r.x, r.y, r.z, r.w = matrix_to_quaternion(rotation).tolist()
         cartesian.points = [MultiDOFJointTrajectoryPoint(
             transforms=[transform], velocities=[Twist()], accelerations=[Twist()],
             time_from_start=offset)]
@@ -156,13 +168,19 @@ class ServerMessages:
                                            accelerations=zero, time_from_start=offset)]
         return cartesian, msg
 
-    def setpoint(self, t: float, position: np.ndarray, velocity: np.ndarray | None
-                 ) -> tuple[PoseStamped, TwistStamped]:
-        """Return the setpoint at `position` [m] and its velocity [m/s] (None: zero), at `t`."""
+    def setpoint(self, t: float, position: np.ndarray, velocity: np.ndarray | None,
+                 rotation: np.ndarray | None = None) -> tuple[PoseStamped, TwistStamped]:
+        """Return the setpoint at `position` [m] and its velocity [m/s] (None: zero), at `t`.
+
+        With `rotation` (3, 3), the hand's planned axes; None: the identity orientation.
+        """
         pose = self._pose
         self.epoch.stamp(t, pose.header.stamp)
         p = pose.pose.position
         p.x, p.y, p.z = position.tolist()
+        q = pose.pose.orientation
+        q.x, q.y, q.z, q.w = ((0.0, 0.0, 0.0, 1.0) if rotation is None
+                              else matrix_to_quaternion(rotation).tolist())
         twist = self._twist
         twist.header.stamp = pose.header.stamp
         linear = twist.twist.linear

@@ -16,6 +16,7 @@ from motion_model.core.execution import PhaseNotice, Setpoint, TaskExecutor
 from motion_model.nodes._common import LATCHED, PHASE_QOS, RELIABLE
 from motion_model.nodes._follow_joint_trajectory import FollowJointTrajectoryClient
 from motion_model.nodes._messages import ServerMessages
+from motion_model.nodes._robot_description import RobotDescription
 from motion_model.robot import JointSpace, trajectory_rows
 from motion_model_interfaces.msg import PhaseEvent
 from nav_msgs.msg import Path
@@ -29,22 +30,41 @@ __all__ = ['ArmOutputs', 'joint_space']
 _PATH_POSES = 200
 
 
-def joint_space(node: LifecycleNode, max_time_scale: float,
-                trajectory_rate_hz: float) -> JointSpace | None:
-    """Read the URDF the node's parameters name; None (with an error logged) when it fails."""
-    text, path, base, tip = (str(node.get_parameter(name).value) for name in (
-        'robot_description', 'robot_description_file', 'base_link', 'tip_link'))
-    try:
-        joints = JointSpace(text or path or str(robot.planar_arm_urdf()), base, tip,
-                            [n for n in node.get_parameter('joint_names').value if n],
-                            max_time_scale, trajectory_rate_hz)
-    except (robot.RobotError, OSError) as error:
-        what = ('robot_description' if text else f'robot_description_file {path!r}' if path
-                else 'the installed planar_arm.urdf')
-        node.get_logger().error(f'no joint trajectories: {what} refused: {error}')
-        return None
-    node.get_logger().info(f"joint space from the URDF: {', '.join(joints.joint_names)} "
-                           f'({base} -> {tip})')
+def joint_space(node: LifecycleNode, description: RobotDescription,
+                max_time_scale: float, trajectory_rate_hz: float) -> JointSpace:
+    """Return the arm's joint space from its URDF and the node's parameters.
+
+    Raises
+    ------
+    motion_model.robot.RobotError
+        No description, or one that cannot be read, lacks the chain or does not fit the
+        settings (the message names what is wrong).
+    """
+    param = node.get_parameter
+    limits = [float(v) for v in param('acceleration_limits').value]
+    kinematics = description.kinematics(None if limits in ([], [0.0]) else limits)
+    rest = [float(v) for v in param('rest_posture').value]
+    redundancy = robot.Redundancy(
+        rest_posture=None if rest in ([], [0.0]) else np.array(rest),
+        posture_gain=float(param('posture_gain').value),
+        singularity_guard_mps=float(param('singularity_guard_mps').value))
+    if redundancy.rest_posture is not None and redundancy.rest_posture.shape != (
+            kinematics.size,):
+        raise robot.ParameterError(f'rest_posture: {len(rest)} values, the chain has '
+                                   f'{kinematics.size} joints')
+    settings = robot.JointSpaceSettings(
+        max_time_scale=max_time_scale, rate_hz=trajectory_rate_hz,
+        controller_rate_hz=float(param('controller_rate_hz').value),
+        orientation=str(param('orientation').value),
+        fixed_orientation=tuple(float(v) for v in param('orientation_quaternion').value),
+        base_pose=tuple(float(v) for v in param('base_pose').value),
+        check_effort=bool(param('check_effort').value), redundancy=redundancy)
+    joints = JointSpace(kinematics, settings)
+    node.get_logger().info(
+        f"joint space from {description.source}: {', '.join(joints.joint_names)} "
+        f'({kinematics.base_link} -> {kinematics.tip_link}), orientation '
+        f'{joints.orientation_mode}, every row checked and the spline at '
+        f'{settings.controller_rate_hz:g} Hz')
     return joints
 
 
@@ -128,10 +148,11 @@ class ArmOutputs:
         if plan is None or executor.phase is None:
             return
         rows = trajectory_rows(plan, self._trajectory_rate)
-        joint = None if self.joints is None else self.joints.take_checked()
+        checked = None if self.joints is None else self.joints.take_checked()
         cartesian, joints = self._messages.trajectories(
             plan.times[rows], plan.positions[rows], plan.velocities[rows],
-            plan.accelerations[rows], joint)
+            plan.accelerations[rows], None if checked is None else checked.points,
+            None if checked is None else checked.rotations[rows - plan.handoff])
         self._cartesian_pub.publish(cartesian)
         self._send_joints(joints)
 
@@ -148,13 +169,14 @@ class ArmOutputs:
         hold = executor.hold
         if hold is None:
             return      # nothing was ever sent
-        if self.stream:
-            self._publish_setpoint(t, hold, None)
         joints = self.joints
+        rotation = None if joints is None else joints.rotation_at(t)
+        if self.stream:
+            self._publish_setpoint(t, hold, None, rotation)
         q = None if joints is None else joints.hold(t)
         cartesian, joint = self._messages.holds(
             t, 1.0 / self._trajectory_rate, hold,
-            [] if joints is None else list(joints.joint_names), q)
+            [] if joints is None else list(joints.joint_names), q, rotation)
         self._cartesian_pub.publish(cartesian)
         self._send_joints(joint)
 
@@ -163,11 +185,15 @@ class ArmOutputs:
         if self.stream:
             # Stamped when its row applies, not when the tick ran: the arm extrapolates from
             # there.
-            self._publish_setpoint(setpoint.time, setpoint.position, setpoint.velocity)
+            # The hand's axes as the checked plan has them at that row: a pose controller
+            # then ends on the joints the check passed.
+            rotation = None if self.joints is None else self.joints.rotation_at(setpoint.time)
+            self._publish_setpoint(setpoint.time, setpoint.position, setpoint.velocity,
+                                   rotation)
 
-    def _publish_setpoint(self, t: float, position: np.ndarray,
-                          velocity: np.ndarray | None) -> None:
-        pose, twist = self._messages.setpoint(t, position, velocity)
+    def _publish_setpoint(self, t: float, position: np.ndarray, velocity: np.ndarray | None,
+                          rotation: np.ndarray | None = None) -> None:
+        pose, twist = self._messages.setpoint(t, position, velocity, rotation)
         self._setpoint_pub.publish(pose)
         self._velocity_pub.publish(twist)
 

@@ -9,11 +9,14 @@ from __future__ import annotations
 
 from motion_model.core.replanning import DEFAULT_REPLAN_MODE, REPLAN_MODES
 from motion_model.nodes._common import Param
+from motion_model.nodes._robot_description import DESCRIPTION_PARAMETERS
+from motion_model.robot import ORIENTATION_MODES
 
-__all__ = ['EXECUTOR', 'OUTPUT_MODE', 'PARAMETERS']
+__all__ = ['EXECUTOR', 'JOINT_SPACE', 'OUTPUT_MODE', 'ORIENTATION', 'PARAMETERS']
 
-#: The settings object the executor's parameters feed.
+#: The settings objects the parameters feed.
 EXECUTOR = 'ExecutorConfig'
+JOINT_SPACE = 'JointSpaceSettings'
 _RESTART = ' (read only: restart to change)'
 
 OUTPUT_MODE = Param(
@@ -22,7 +25,13 @@ OUTPUT_MODE = Param(
     'controllers that take a pose stream' + _RESTART, read_only=True,
     choices=('trajectory', 'stream'))
 
-PARAMETERS: tuple[Param, ...] = (
+ORIENTATION = Param(
+    'orientation', 'auto', "The hand's orientation in the plans: 'hold' keeps the one it has "
+    "when a run starts, 'fixed' the orientation_quaternion, 'free' plans the position alone (the "
+    "wrist follows the rest posture); 'auto': hold on a chain of six joints or more, else free"
+    + _RESTART, read_only=True, choices=ORIENTATION_MODES, feeds=JOINT_SPACE)
+
+PARAMETERS: tuple[Param, ...] = DESCRIPTION_PARAMETERS + (
     Param('model_file', '', 'Task model file (JSON, from `motion-model train`) loaded at start; '
           "'': none, wait for ~/load_model" + _RESTART, read_only=True),
     Param('task_file', '', "Task file (YAML) with the phases and end criteria; '': the "
@@ -74,20 +83,30 @@ PARAMETERS: tuple[Param, ...] = (
     Param('handoff_lead_s', 0.05, 'A replan takes over this far ahead of now [s]: the arm keeps '
           'what it executes until then, and the trajectory sent after a replan starts there.',
           (0.0, 10.0), feeds=EXECUTOR),
-    Param('robot_description', '', "The arm's URDF as XML text (as robot_state_publisher and "
-          "ros2_control take it); '': read robot_description_file" + _RESTART, read_only=True),
-    Param('robot_description_file', '', "The arm's URDF file when robot_description is ''; '': "
-          "the installed package's urdf/planar_arm.urdf (the simulated arm)" + _RESTART,
-          read_only=True),
-    Param('base_link', 'base_link', 'URDF link of frame_id, the root of the chain' + _RESTART,
-          read_only=True),
-    Param('tip_link', 'hand', 'URDF link that follows the plan (the hand)' + _RESTART,
-          read_only=True),
-    Param('joint_names', [''], "The chain's joints in the order the trajectories list them; "
-          "[''] or []: the URDF chain order" + _RESTART, read_only=True),
     Param('trajectory_rate_hz', 50.0, 'Points per second of the trajectories sent (every k-th '
           'row of the plan, at most rate_hz, and its last row)' + _RESTART, (1.0, 2000.0),
           read_only=True),
+    Param('controller_rate_hz', 1000.0, "The arm controller's update rate [Hz]: the spline it "
+          'plays between the points of a trajectory is checked against the joint limits at it'
+          + _RESTART, (1.0, 100000.0), read_only=True, feeds=JOINT_SPACE),
+    Param('acceleration_limits', [0.0], 'Joint acceleration limits [rad/s^2] in joint_names '
+          "order (a URDF has none; e.g. the manufacturer's); [0.0] or []: none" + _RESTART,
+          read_only=True),
+    Param('check_effort', True, "Check every row's rigid-body torques against the URDF's effort "
+          'limits too' + _RESTART, read_only=True, feeds=JOINT_SPACE),
+    ORIENTATION,
+    Param('orientation_quaternion', [0.0, 0.0, 0.0, 1.0], "The hand's orientation in frame_id "
+          "for orientation 'fixed', [x, y, z, w]" + _RESTART, read_only=True),
+    Param('base_pose', [0.0] * 6, 'Pose of base_link in frame_id, [x, y, z, roll, pitch, yaw] '
+          '[m, rad] (as a static transform gives it): where the task is in front of the robot'
+          + _RESTART, read_only=True),
+    Param('rest_posture', [0.0], "Joint positions the arm's self-motion pulls towards [rad]; "
+          '[0.0] or []: where each run starts' + _RESTART, read_only=True),
+    Param('posture_gain', 1.0, 'Rate of that pull [1/s], in the null space only' + _RESTART,
+          (0.0, 100.0), read_only=True),
+    Param('singularity_guard_mps', 0.02, 'A plan whose weakest direction the hand can move '
+          'along at less than this with every joint at its speed limit is refused [m/s]'
+          + _RESTART, (0.0, 10.0), read_only=True),
     Param('max_time_scale', 4.0, "A plan that breaks a joint limit or the hand's max_velocity "
           'or max_acceleration is re-timed at most this many times slower (the rest of the '
           "phase, from a replan's hand-off); beyond that it is refused" + _RESTART,

@@ -174,6 +174,9 @@ class Runs:
         executor = self._host.task_executor
         if executor is None:
             raise ExecutionError('no model loaded: call ~/load_model first')
+        if self._outputs.joints is not None:
+            # Its first plan starts where the arm is, its orientation held from there.
+            self._outputs.joints.start_run()
         executor.start(self._host.now(), phase, cycles)
         # The end of a run this one replaced belongs to that one.
         self._host.handle_notices(executor)

@@ -32,6 +32,7 @@ from motion_model.nodes._common import chosen, declare_parameters, default_task_
 from motion_model.nodes._common import point_to_array, pose_to_array, RELIABLE, run_node
 from motion_model.nodes._common import STREAM_IN, vector3_to_array
 from motion_model.nodes._messages import Epoch, ServerMessages
+from motion_model.nodes._robot_description import RobotDescription
 from motion_model.nodes._server_diagnostics import ServerStats
 from motion_model.nodes._server_outputs import ArmOutputs, joint_space
 from motion_model.nodes._server_parameters import EXECUTOR, OUTPUT_MODE, PARAMETERS
@@ -115,11 +116,25 @@ class TrajectoryServerNode(LifecycleNode):
         self.create_timer(float(param('diagnostics_period_s').value), self._publish_diagnostics)
         self.add_on_set_parameters_callback(self._on_set_parameters)
         self.set_ticking()
-        if param('autostart').value:
-            # At once, not from a timer: a client that finds the services gets a configured
-            # server, as before the node had a lifecycle.
-            if self.trigger_configure() == TransitionCallbackReturn.SUCCESS:
-                self.trigger_activate()
+        self._autostart = bool(param('autostart').value)
+        self._description = RobotDescription(self, self._on_description)
+        if self._autostart:
+            if self._description.text is None:
+                self.get_logger().warning(f'{self._description.waiting_for}: configuring when '
+                                          'it arrives')
+            else:
+                self._start_up()
+
+    def _start_up(self) -> None:
+        # At once, not from a timer: a client that finds the services gets a configured
+        # server, as before the node had a lifecycle.
+        if self.trigger_configure() == TransitionCallbackReturn.SUCCESS:
+            self.trigger_activate()
+
+    def _on_description(self) -> None:
+        """The URDF came on the topic: an autostarted server configures now."""
+        if self._autostart and self.lifecycle_label == 'unconfigured':
+            self._start_up()
 
     # -- what the runs see (Runs' RunHost) --------------------------------------------------
     @property
@@ -156,9 +171,15 @@ class TrajectoryServerNode(LifecycleNode):
         except (ModelError, OSError) as error:
             self.get_logger().error(f'configure failed: {error}')
             return TransitionCallbackReturn.FAILURE
-        joints = self._outputs.joints = joint_space(self, config.max_time_scale,
-                                                    self._trajectory_rate)
-        self._task = ServerTask(spec, config, None if joints is None else joints.check)
+        try:
+            # Nothing is sent unchecked: without the arm's description there is no configure.
+            joints = self._outputs.joints = joint_space(self, self._description,
+                                                        config.max_time_scale,
+                                                        self._trajectory_rate)
+        except robot.RobotError as error:
+            self.get_logger().error(f'configure failed: {error}')
+            return TransitionCallbackReturn.FAILURE
+        self._task = ServerTask(spec, config, joints.check)
         model_file = str(self.get_parameter('model_file').value)
         if model_file:
             ok, message = self._task.load(model_file)
@@ -327,7 +348,7 @@ class TrajectoryServerNode(LifecycleNode):
         if joints is None or (executor is not None and executor.running):
             return      # only a run's first phase needs it
         try:
-            joints.set_seed(msg.name, msg.position)
+            joints.set_seed(msg.name, msg.position, msg.velocity)
         except robot.ParameterError:
             self.get_logger().warning(f'joint_states has joints {list(msg.name)}, expected '
                                       f'{list(joints.joint_names)}: ignored',

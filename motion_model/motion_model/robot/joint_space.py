@@ -30,7 +30,7 @@ from motion_model.core.execution_types import PlanVerdict, PlanView
 from motion_model.core.rotations import quaternion_to_matrix, rotation_matrix
 from motion_model.robot.differential_ik import Orientation, Redundancy, to_joint_trajectory
 from motion_model.robot.errors import LimitError, ParameterError, RobotError
-from motion_model.robot.interpolation import spline_samples
+from motion_model.robot.interpolation import JointTrajectoryFollower, spline_samples
 from motion_model.robot.joint_plan import check_limits, JointPlan, retime, Violation
 from motion_model.robot.kinematics import Kinematics
 import numpy as np
@@ -372,17 +372,24 @@ class JointSpace:
         """
         Return where the last plan sent puts the joints at time `t` [rad], shape (n,).
 
-        Interpolated between its rows (its first before its start, its last after its end);
-        None before any plan was sent.
+        Where the controller has them: the quintic spline it plays between the points sent
+        (their first before their start, their last after their end); None before any plan
+        was sent.
 
         """
         if self._sent is None:
             return None
-        last = self._sent.rows
-        times = np.asarray(last.times)
-        positions = np.asarray(last.positions)
-        return np.array([np.interp(t, times, positions[:, j])
-                         for j in range(positions.shape[1])])
+        points = self._sent.points
+        times = np.asarray(points.times)
+        if t <= times[0] or times.shape[0] == 1:
+            return np.array(points.positions[0])
+        if t >= times[-1]:
+            return np.array(points.positions[-1])
+        follower = JointTrajectoryFollower(points.joint_names)
+        follower.set_trajectory(float(times[0]), times - times[0], points.positions,
+                                points.velocities, points.accelerations, now=float(times[0]),
+                                current_state=np.asarray(points.positions[0]))
+        return follower.sample(t)[0]
 
     def start_run(self) -> None:
         """Start a run: its first plan starts where the arm is (the :meth:`set_seed` joints).
@@ -390,6 +397,22 @@ class JointSpace:
         With ``orientation`` ``hold``, the hand keeps the orientation it has there.
         """
         self._new_run = True
+
+    def rotation_at(self, t: float) -> FloatArray | None:
+        """
+        Return the hand's planned axes (3, 3) in the task frame at time `t` [s].
+
+        Of the last plan sent, at its row nearest `t` (its first before its start, its last
+        after its end); None before any plan was sent.
+
+        """
+        if self._sent is None:
+            return None
+        times = np.asarray(self._sent.rows.times)
+        k = int(np.clip(np.searchsorted(times, t), 0, times.shape[0] - 1))
+        if k > 0 and t - times[k - 1] < times[k] - t:
+            k -= 1
+        return np.asarray(self._sent.rotations[k])
 
     def _seed_for(self, plan: PlanView) -> tuple[FloatArray, FloatArray, bool]:
         """Return the sent plan's joints and velocities at `plan`'s hand-off, or the arm's."""

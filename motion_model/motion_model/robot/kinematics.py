@@ -401,6 +401,32 @@ class Kinematics:
         return (self._base_rotation_t @ (position - self._base_translation),
                 self._base_rotation_t @ rotation)
 
+    def chain_points(self, q: ArrayLike) -> FloatArray:
+        """
+        Origins of the base link, of every movable joint of the chain and of the tip link.
+
+        For drawing the arm.
+
+        Parameters
+        ----------
+        q : array_like, shape (n,)
+            Joint positions [rad] or [m].
+
+        Returns
+        -------
+        ndarray, shape (n + 2, 3)
+            In ``base_link`` [m], from the base to the tip.
+
+        """
+        pin = self._pin
+        pin.forwardKinematics(self._model, self._data, self._pin_q(_array(q, (self._n,), 'q')))
+        tip = np.asarray(pin.updateFramePlacement(self._model, self._data, self._tip).translation)
+        # The reduced model holds the chain's joints alone, in its order from the base.
+        joints = [np.asarray(self._data.oMi[j].translation)
+                  for j in range(1, self._model.njoints)]
+        world = np.vstack([self._base_translation] + joints + [tip])
+        return (world - self._base_translation) @ self._base_rotation_t.T
+
     def forward_jacobian(self, q: ArrayLike) -> tuple[FloatArray, FloatArray]:
         """
         Position and position Jacobian of the tip at once (one pass of pinocchio).

@@ -10,6 +10,7 @@ from motion_model.demo.report_text import cycle_line, summary_line, target_lines
 from motion_model.demo.run_log import (AnalysisError, EventMark, load_log, longest_gaps,
                                        PhaseMark, RunLog, save_log, series)
 from motion_model.demo.shape import cut_at_end, ShapeTemplate
+from motion_model.robot import Kinematics, planar_arm_urdf
 from motion_model.sim.arm import forward_kinematics
 import numpy as np
 import pytest
@@ -155,14 +156,21 @@ def test_an_unfinished_phase_and_an_empty_log():
         series([0, 1, 2], [[0, 0], [1, 1]], 'ee')
 
 
+def _planar_chain():
+    arm = Kinematics.from_urdf(planar_arm_urdf(), 'base_link', 'hand')
+    return arm.chain_points
+
+
 def test_arm_points_end_at_the_forward_kinematics():
     q = np.array([[0.3, -1.2], [1.0, -2.0]])
-    points = arm_points(q, (0.5, 0.45))
-    assert points.shape == (2, 3, 2)
+    points = arm_points(q, _planar_chain())
+    # Base, shoulder (at the base), elbow, hand.
+    assert points.shape == (2, 4, 2)
     for row, joint in zip(points, q):
         np.testing.assert_allclose(row[0], [0.0, 0.0])
-        assert np.linalg.norm(row[1]) == pytest.approx(0.5)
-        np.testing.assert_allclose(row[2], forward_kinematics(joint, (0.5, 0.45)), atol=1e-12)
+        np.testing.assert_allclose(row[1], [0.0, 0.0])
+        assert np.linalg.norm(row[2]) == pytest.approx(0.5)
+        np.testing.assert_allclose(row[3], forward_kinematics(joint, (0.5, 0.45)), atol=1e-12)
 
 
 def test_pictures_are_written(tmp_path):
@@ -174,14 +182,14 @@ def test_pictures_are_written(tmp_path):
     plot_trajectories(png, demos, log, PHASES, title='test')
     assert png.read_bytes()[:8] == b'\x89PNG\r\n\x1a\n'
     gif = tmp_path / 'juggling.gif'
-    frames = animate_run(gif, log, (0.5, 0.45), 0.0, 0.5, fps=10, size_px=120,
+    frames = animate_run(gif, log, _planar_chain(), 0.0, 0.5, fps=10, size_px=120,
                          phase_order=PHASES)
     assert frames == 5
     with Image.open(gif) as image:
         assert image.format == 'GIF' and image.size == (120, 120)
         assert image.n_frames == 5
     with pytest.raises(AnalysisError, match='no joint states'):
-        animate_run(gif, RunLog(), (0.5, 0.45), 0.0, 1.0)
+        animate_run(gif, RunLog(), _planar_chain(), 0.0, 1.0)
 
 
 def test_log_round_trip(tmp_path):

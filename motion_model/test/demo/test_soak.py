@@ -62,7 +62,7 @@ def _trajectory(names, positions, velocities=None):
 
 
 def test_beyond_limits_counts_the_points_a_trajectory_sends_beyond_the_urdf():
-    kinematics, _ = loop_config.arm_kinematics()
+    kinematics = loop_config.arm_kinematics()
     limits = kinematics.limits
     names = list(kinematics.joint_names)
     middle = (limits.lower + limits.upper) / 2
@@ -99,7 +99,7 @@ def test_hand_beyond_limits_checks_speed_and_acceleration_norms():
 
 
 def test_interpolated_peaks_see_what_the_points_do_not():
-    kinematics, _ = loop_config.arm_kinematics()
+    kinematics = loop_config.arm_kinematics()
     names = list(kinematics.joint_names)
     vmax = kinematics.limits.velocity
     times = np.array([0.0, 0.1])

@@ -5,7 +5,7 @@ from motion_model.core.segmentation import TaskSpec
 from motion_model.sim.demonstrator import VirtualDemonstrator
 from motion_model.training import pipeline as training
 import pytest
-from ros_harness import config_file, RosProcess
+from ros_harness import config_file, robot_parameters, RosProcess
 
 
 @pytest.fixture(scope='session')
@@ -42,5 +42,6 @@ def juggling_loop(domain_id, tmp_path, model_file):
                      params={'initial_position': home})
     server = RosProcess('trajectory_server', domain_id, tmp_path,
                         params_file=config_file('trajectory_server.yaml'),
-                        params={'model_file': model_file})
+                        params={**robot_parameters('trajectory_server'),
+                                'model_file': model_file})
     return world, arm, server

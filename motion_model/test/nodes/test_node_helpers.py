@@ -82,12 +82,20 @@ def test_the_server_table_feeds_executor_config():
         == fields - {'rate_hz', 'seed', 'max_time_scale'}
     # Each declared range lies within what ExecutorConfig accepts: the one validation is its.
     for p in table:
-        if p.feeds and p.bounds is not None:
+        if p.feeds == server_parameters.EXECUTOR and p.bounds is not None:
             for value in p.bounds:
                 ExecutorConfig(**{**fed(table, server_parameters.EXECUTOR, defaults),
                                   p.name: value, 'pose_silence_stop_s': 0.0,
                                   'tracking_error_stop_m': 0.0})
     assert server_parameters.OUTPUT_MODE in table
+    # The joint space's settings: every row that feeds them names a field, and its bounds pass.
+    settings = {f.name for f in dataclasses.fields(robot.JointSpaceSettings)}
+    joint_space = set(feeding(table, server_parameters.JOINT_SPACE))
+    assert joint_space and joint_space <= settings
+    for p in table:
+        if p.feeds == server_parameters.JOINT_SPACE and p.bounds is not None:
+            for value in p.bounds:
+                robot.JointSpaceSettings(**{p.name: value})
 
 
 def test_the_shared_qos_profiles():

@@ -158,11 +158,13 @@ def test_the_hold_is_where_the_plan_sent_has_the_joints():
     assert joints.hold(0.1) is None                 # nothing sent yet
     assert joints.check(plan_view(t0=10.0)).ok
     assert joints.hold(10.1) is None                # checked, not yet sent
-    sent = joints.take_checked().rows
-    assert_allclose(joints.hold(sent.times[3]), sent.positions[3], atol=0)
-    middle = 0.5 * (sent.times[3] + sent.times[4])
-    assert_allclose(joints.hold(middle), 0.5 * (sent.positions[3] + sent.positions[4]),
-                    atol=1e-15)
+    checked = joints.take_checked()
+    sent, rows = checked.points, checked.rows
+    # At a point, the point; between points, the controller's quintic, which passes through
+    # the rows between them (to its interpolation error, micro-radians on a 200 Hz grid).
+    assert_allclose(joints.hold(sent.times[3]), sent.positions[3], atol=1e-12)
+    for k in (5, 13, 14, 15):
+        assert_allclose(joints.hold(rows.times[k]), rows.positions[k], atol=2e-6)
     assert_allclose(joints.hold(99.0), sent.positions[-1], atol=0)
     assert_allclose(joints.hold(0.0), sent.positions[0], atol=0)
 
@@ -271,3 +273,17 @@ def test_a_planar_arm_cannot_hold_an_orientation_and_bad_settings_are_named():
         JointSpaceSettings(orientation='sideways')
     with pytest.raises(ParameterError, match='a unit quaternion'):
         JointSpaceSettings(fixed_orientation=(0.0, 0.0, 0.0, 0.0))
+
+
+def test_the_stream_takes_the_planned_orientation_of_the_row_nearest_its_time():
+    kinematics, joints = panda_space(orientation='free')
+    assert joints.rotation_at(0.0) is None                     # nothing sent yet
+    p0 = kinematics.forward(PANDA_REST)
+    joints.start_run()
+    assert joints.check(plan_view(p0, p0 + [0.1, 0.0, 0.1], duration=0.8, t0=2.0)).ok
+    sent = joints.take_checked()
+    for k in (0, 37, sent.rows.times.shape[0] - 1):
+        axes = kinematics.forward_pose(sent.rows.positions[k])[1]
+        assert_allclose(joints.rotation_at(sent.rows.times[k] + 0.001), axes, atol=1e-12)
+    assert_allclose(joints.rotation_at(0.0), sent.rotations[0])
+    assert_allclose(joints.rotation_at(99.0), sent.rotations[-1])

@@ -20,7 +20,8 @@ from numpy.testing import assert_allclose
 import pytest
 from rclpy.action import ActionClient
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
-from ros_harness import call_service, config_file, RosProcess, spin_for, TopicCollector, wait_for
+from ros_harness import call_service, config_file, robot_parameters, RosProcess, spin_for
+from ros_harness import TopicCollector, wait_for
 from server_fixtures import load_spec, synthetic_model
 from trajectory_msgs.msg import JointTrajectory
 
@@ -46,7 +47,8 @@ def model_file(model, tmp_path):
 def server(domain_id, tmp_path, **params):
     params.setdefault('start_wait_s', 0.0)
     return RosProcess('trajectory_server', domain_id, tmp_path,
-                      params_file=config_file('trajectory_server.yaml'), params=params)
+                      params_file=config_file('trajectory_server.yaml'),
+                      params={**robot_parameters('trajectory_server'), **params})
 
 
 def state_of(node):

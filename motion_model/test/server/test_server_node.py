@@ -21,7 +21,7 @@ from rcl_interfaces.srv import SetParameters
 from rclpy.action import ActionClient
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from ros_harness import assert_held, call_service, config_file, RosProcess, signal_and_settle
-from ros_harness import spin_for
+from ros_harness import robot_parameters, spin_for
 from ros_harness import TopicCollector, wait_for
 from server_fixtures import load_spec, synthetic_model
 import yaml
@@ -58,7 +58,8 @@ def server(domain_id, tmp_path, **params):
     # These tests play the arm's part themselves (or none): a run starts at once.
     params.setdefault('start_wait_s', 0.0)
     return RosProcess('trajectory_server', domain_id, tmp_path,
-                      params_file=config_file('trajectory_server.yaml'), params=params)
+                      params_file=config_file('trajectory_server.yaml'),
+                      params={**robot_parameters('trajectory_server'), **params})
 
 
 def generate_request(phase, conditions, duration=0.4, rate=200.0, fv=(), free=()):
@@ -647,10 +648,36 @@ def test_a_plan_beyond_a_joint_limit_is_re_timed_or_refused_never_sent(
 
 def test_a_urdf_without_the_tip_link_is_refused_by_name(domain_id, ros_node, tmp_path,
                                                         model_file):
+    # Nothing goes out unchecked: a URDF the chain is not in fails the configure.
     with server(domain_id, tmp_path, model_file=model_file, tip_link='gripper') as proc:
-        wait_for(ros_node, lambda: 'no joint trajectories' in proc.output(), 15.0,
+        wait_for(ros_node, lambda: 'configure failed' in proc.output(), 15.0,
                  'the refusal', [proc])
-        assert 'gripper' in proc.output()
+        assert "tip_link 'gripper' is not a link of the URDF" in proc.output()
+        assert 'active: commanding the arm' not in proc.output()
+
+
+def test_without_a_robot_description_it_waits_for_one_on_the_topic(domain_id, ros_node,
+                                                                   tmp_path, model_file):
+    from std_msgs.msg import String
+    from motion_model import robot
+
+    params = {name: value for name, value in robot_parameters('trajectory_server').items()
+              if name != 'robot_description_file'}      # config's '': from the topic
+    with RosProcess('trajectory_server', domain_id, tmp_path,
+                    params_file=config_file('trajectory_server.yaml'),
+                    params={**params, 'model_file': model_file}) as proc:
+        wait_for(ros_node, lambda: 'no robot description' in proc.output(), 15.0,
+                 'the server saying what it waits for', [proc])
+        assert 'robot_description' in proc.output() and 'active:' not in proc.output()
+        # As robot_state_publisher publishes it: reliable, transient local.
+        latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                             durability=DurabilityPolicy.TRANSIENT_LOCAL)
+        publisher = ros_node.create_publisher(String, 'robot_description', latched)
+        publisher.publish(String(data=robot.planar_arm_urdf().read_text()))
+        wait_for(ros_node, lambda: 'active: commanding the arm' in proc.output(), 15.0,
+                 'the configure once the URDF came', [proc])
+        assert 'joint space from the robot_description topic' in proc.output()
+        ros_node.destroy_publisher(publisher)
 
 
 def _control_msgs():
@@ -704,9 +731,12 @@ def test_the_follow_joint_trajectory_client_drives_the_arm_and_stops_on_a_reject
     assert len(hold.points) == 1
     assert not any(hold.points[0].velocities) and not any(hold.points[0].accelerations)
     assert _stamp(hold) > _stamp(plan)
-    t, q, _, _ = _points(plan)
-    at = [np.interp(_stamp(hold), t, q[:, j]) for j in range(2)]
-    assert_allclose(hold.points[0].positions, at, atol=1e-4)
+    # Where the controller has the joints then: the quintic it plays between the points.
+    t, q, qd, qdd = _points(plan)
+    follower = robot.JointTrajectoryFollower(['j1', 'j2'], q[0])
+    follower.set_trajectory(t[0], t - t[0], q, qd, qdd, now=t[0])
+    # (To the stamp's rounding: the joints move at about 2 rad/s.)
+    assert_allclose(hold.points[0].positions, follower.sample(_stamp(hold))[0], atol=1e-6)
 
 
 def test_a_signal_replaces_the_controllers_goal_with_the_hold(domain_id, ros_node, tmp_path,
@@ -752,7 +782,8 @@ def test_without_control_msgs_the_action_client_mode_says_what_is_missing(
     path = os.pathsep.join(filter(None, [str(hidden.parent), os.environ.get('PYTHONPATH')]))
     proc = RosProcess('trajectory_server', domain_id, tmp_path,
                       params_file=config_file('trajectory_server.yaml'),
-                      params={'start_wait_s': 0.0, 'model_file': model_file,
+                      params={**robot_parameters('trajectory_server'), 'start_wait_s': 0.0,
+                              'model_file': model_file,
                               'follow_joint_trajectory_action': '/arm/follow_joint_trajectory'},
                       env={'PYTHONPATH': path})
     with proc:

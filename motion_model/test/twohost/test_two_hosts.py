@@ -30,7 +30,7 @@ from netns_hosts import DISCOVERY_SERVER, NetnsError, REQUIRE_VARIABLE, ROBOT, S
 from netns_hosts import TwoHosts
 import numpy as np
 import pytest
-from ros_harness import config_file, executable, RosProcess
+from ros_harness import config_file, executable, robot_parameters, RosProcess
 
 CYCLES = 4
 #: The phase whose end the world times (juggling_task.yaml): its targets replan it.
@@ -94,7 +94,8 @@ def _processes(hosts, domain, log_dir, model_file):
         return RosProcess(name, domain, log_dir, prefix=hosts.prefix(host), env=env, **options)
 
     link = str(log_dir / 'tracker')
-    home = [_mean_condition(model_file, 'toss', name) for name in ('start.x', 'start.z')]
+    x, z = (_mean_condition(model_file, 'toss', name) for name in ('start.x', 'start.z'))
+    home = [x, 0.0, z]
     # The segmenter's phases are the performer's: the world must hear only the server's. (A
     # namespace would do it too, but then the package's YAML, keyed by /phase_segmenter, would
     # not apply.)
@@ -110,7 +111,7 @@ def _processes(hosts, domain, log_dir, model_file):
         node(ROBOT, 'arm_sim', params_file=config_file('arm_sim.yaml'),
              params={'initial_position': home}),
         node(ROBOT, 'trajectory_server', params_file=config_file('trajectory_server.yaml'),
-             params={'model_file': model_file}),
+             params={**robot_parameters('trajectory_server'), 'model_file': model_file}),
     ]
 
 

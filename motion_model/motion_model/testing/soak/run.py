@@ -65,12 +65,14 @@ class Soak:
                                loop_config.loop_overrides(model_path, args.seed, args.task),
                                (out / 'tracker', out / 'tracker.sock', args.seed), args.warmup,
                                self.clock)
-        self.kinematics, _ = loop_config.arm_kinematics()
-        lengths, _ = loop_config.arm_geometry()
+        self.kinematics = loop_config.arm_kinematics()
+        # The links' lengths from the chain's points: the annulus the planar arm reaches.
+        points = self.kinematics.chain_points(np.zeros(self.kinematics.size))
+        links = np.linalg.norm(np.diff(points, axis=0), axis=1)
+        home = np.array(loop_config.yaml_parameters('arm_sim')['initial_position'], dtype=float)
         self.faults = FaultInjector(
-            self, self.rng, model_path, corrupt_copies(model_path, out, args.seed),
-            np.array(loop_config.yaml_parameters('arm_sim')['initial_position'], dtype=float),
-            (abs(lengths[0] - lengths[1]), lengths[0] + lengths[1]))
+            self, self.rng, model_path, corrupt_copies(model_path, out, args.seed), home[[0, 2]],
+            (max(0.0, 2.0 * float(links.max()) - float(links.sum())), float(links.sum())))
         self.stalls: List[Dict[str, Any]] = []
         self._watcher: Optional[Watcher] = None
         self._goals: Optional[Goals] = None
