@@ -132,7 +132,7 @@ class TrajectoryServerNode(LifecycleNode):
             self.trigger_activate()
 
     def _on_description(self) -> None:
-        """The URDF came on the topic: an autostarted server configures now."""
+        """Configure an autostarted server once the URDF came on the topic."""
         if self._autostart and self.lifecycle_label == 'unconfigured':
             self._start_up()
 
