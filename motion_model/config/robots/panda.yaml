@@ -23,6 +23,8 @@ arm_sim:
   # A posture with the hand at `to`, the cup up (the TCP's z axis along +z), 0.19 of each
   # joint's range from its limits.
   initial_joint_positions: [-1.11, 1.11, 1.11, -2.08, 1.81, 0.97, 0.0]
+  # [0.0]: the joints above as they are (config/arm_sim.yaml's is the planar arm's hand).
+  initial_position: [0.0]
 trajectory_server:
   orientation: hold
   # Franka's published joint velocity limits are the URDF's (2.175 rad/s for joints 1-4, 2.61

@@ -22,9 +22,10 @@ import time
 from typing import Any, Callable, Dict, List, Mapping, Optional, Sequence
 
 from motion_model.core import TaskModel
+from motion_model.core.segmentation import TaskSpec
 from motion_model.demo import loop_config
 from motion_model.demo.domain_ids import DomainIdError
-from motion_model.demo.metrics import cycle_metrics, summarize
+from motion_model.demo.metrics import cycle_metrics, min_toss_speed, summarize
 from motion_model.demo.monitor import Recorder
 from motion_model.demo.report_text import summary_line
 from motion_model.demo.run_log import save_log
@@ -239,7 +240,8 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         loop.close()
     wall = time.monotonic() - started
     first = next(iter(loop_phase_order(args.model)))
-    metrics = cycle_metrics(log, first, {})
+    metrics = cycle_metrics(log, first, {}, min_toss_speed(TaskSpec.load(
+        args.task or loop_config.default_task())))
     summary = summarize(log, metrics, args.cycles, replans=int(result.replans))
     if args.log:
         save_log(args.log, log)

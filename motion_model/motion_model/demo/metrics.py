@@ -15,12 +15,13 @@ from dataclasses import dataclass
 import math
 from typing import Dict, List, Mapping, NamedTuple, Optional, Sequence, Tuple
 
+from motion_model.core.segmentation import TaskSpec
 from motion_model.demo.run_log import AnalysisError, EventMark, FloatArray, PhaseMark, RunLog
 from motion_model.demo.shape import Demonstration, ShapeTemplate
 import numpy as np
 
 __all__ = [
-    'RELEASE_SLACK_S', 'MIN_TOSS_SPEED', 'RELEASE_SPEED_TOLERANCE', 'CATCH_SHARE', 'SHAPE_RATIO',
+    'RELEASE_SLACK_S', 'MIN_TOSS_SPEED', 'min_toss_speed', 'RELEASE_SPEED_TOLERANCE', 'CATCH_SHARE', 'SHAPE_RATIO',
     'PhaseInterval', 'phase_intervals', 'CycleMetrics', 'cycle_metrics', 'RunSummary',
     'summarize', 'demonstrated_catch_range', 'ReleaseSpeedCheck', 'CatchCheck', 'ShapeCheck',
     'QualityTargets', 'quality_targets',
@@ -196,6 +197,16 @@ def _release_and_outcome(log: RunLog, toss: Optional[PhaseInterval],
     outcome = next((e for e in log.events if e.name in ('catch', 'drop')
                     and e.time > release.time), None)
     return release, outcome
+
+
+def min_toss_speed(spec: TaskSpec) -> float:
+    """Return the upward release speed that counts as a toss [m/s], in the task's scale.
+
+    :data:`MIN_TOSS_SPEED` for the task as demonstrated; for one retargeted onto a robot, that
+    times its velocity scale.
+    """
+    retarget = spec.retarget
+    return MIN_TOSS_SPEED * (1.0 if retarget is None else retarget.velocity_scale)
 
 
 def cycle_metrics(log: RunLog, first_phase: str,

@@ -36,8 +36,8 @@ from motion_model.core import ModelError, TaskModel
 from motion_model.core.execution import ExecutionError, TaskExecutor
 from motion_model.core.segmentation import retargeted, segment_recording, TaskSpec
 from motion_model.demo import loop_config, pictures
-from motion_model.demo.metrics import (cycle_metrics, demonstrated_catch_range, quality_targets,
-                                       summarize)
+from motion_model.demo.metrics import (cycle_metrics, demonstrated_catch_range,
+                                       min_toss_speed, quality_targets, summarize)
 from motion_model.demo.processes import cpu_seconds, NodeProcess
 from motion_model.demo.report_text import cycle_line, summary_line, target_lines
 from motion_model.demo.robots import load_robot, RobotDefinition, RobotError
@@ -238,7 +238,7 @@ def _print_cycles(recorder: Recorder, args: argparse.Namespace, phase_order: Tup
     while printed < min(ends, len(starts)):
         # Only the finished cycle's window: the monitor must stay quick to keep up.
         window = recorder.log(since=starts[printed])
-        metrics = cycle_metrics(window, phase_order[0], templates)
+        metrics = cycle_metrics(window, phase_order[0], templates, min_toss_speed(TaskSpec.load(args.task)))
         printed += 1
         if metrics:
             print(cycle_line(dataclasses.replace(metrics[0], index=printed), args.cycles,
@@ -405,7 +405,7 @@ def run_loop(args: argparse.Namespace, out: pathlib.Path, model_path: pathlib.Pa
             args, overrides, domain, out / 'logs', phase_order, templates, children)
     INTERRUPT.check()
     save_log(out / 'demo_log.json', log)
-    metrics = cycle_metrics(log, phase_order[0], templates)
+    metrics = cycle_metrics(log, phase_order[0], templates, min_toss_speed(TaskSpec.load(args.task)))
     for m in metrics[printed:]:
         print(cycle_line(m, args.cycles, phase_order))
     summary = summarize(log, metrics, args.cycles, replans=int(result.replans))

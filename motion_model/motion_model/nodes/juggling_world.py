@@ -46,7 +46,7 @@ from motion_model.nodes._common import Param, PHASE_QOS, point_msg, point_stampe
 from motion_model.nodes._common import RELIABLE, run_node, STREAM_IN
 from motion_model.sim.ball_observer import BallObserver
 from motion_model.sim.errors import SimError
-from motion_model.sim.world import BallState, CatchTarget, JugglingWorld, WorldParams
+from motion_model.sim.world import BallState, CatchTarget, GRAVITY, JugglingWorld, WorldParams
 from motion_model.sim.world_rules import hand_differentiator, Happening, PhaseRules
 from motion_model.sim.world_rules import WorldTimeline
 from motion_model_interfaces.msg import PhaseEvent, WorldEvent
@@ -83,6 +83,9 @@ PARAMETERS: tuple[Param, ...] = (
     Param('filter_cutoff_hz', 25.0, 'With use_task_filter false: cut-off of the low-pass on the '
           "hand's differenced velocity and acceleration [Hz].", (0.1, 1000.0), read_only=True,
           feeds=_WORLD),
+    Param('gravity', GRAVITY, "The ball's acceleration along -z [m/s^2]: Earth's, or a "
+          "retargeted task's (the demo's robots scale it with the task's accelerations).",
+          (0.01, 100.0), read_only=True, feeds=_WORLD),
     Param('rate_hz', 100.0, 'Rate of the `ball` topic and of the flight check while no hand '
           'pose arrives [Hz].', (1.0, 2000.0), read_only=True),
     Param('frame_id', 'world', 'Frame of `ball`, `target` and `events` (the hand poses are read '
@@ -129,7 +132,8 @@ class JugglingWorldNode(Node):
         self._world = JugglingWorld(self._world_params({}))
         noise = float(self.get_parameter('ball_observation_noise_m').value)
         self._observer = (BallObserver(noise, seed=int(
-            self.get_parameter('ball_observation_seed').value)) if noise > 0.0 else None)
+            self.get_parameter('ball_observation_seed').value),
+            gravity=self._world.params.gravity) if noise > 0.0 else None)
         differentiator: CausalDifferentiator | None = None
         if self.get_parameter('use_task_filter').value:
             path = str(self.get_parameter('task_file').value) or default_task_file()
@@ -154,10 +158,11 @@ class JugglingWorldNode(Node):
         self.add_on_set_parameters_callback(self._on_set_parameters)
         rate = float(self.get_parameter('rate_hz').value)
         self.create_timer(1.0 / rate, self._on_timer)
+        world = self._world.params
         self.get_logger().info(
-            f'juggling world ready: catch radius {self._world.params.catch_radius} m, floor '
-            f'{self._world.params.floor_z} m, toss below '
-            f'{self._world.params.toss_acceleration_threshold} m/s^2, {rate:g} Hz')
+            f'juggling world ready: catch radius {world.catch_radius:.4g} m, floor '
+            f'{world.floor_z:.4g} m, toss below {world.toss_acceleration_threshold:.4g} m/s^2, '
+            f'gravity {world.gravity:.4g} m/s^2, {rate:g} Hz')
 
     # -- parameters -------------------------------------------------------------------------
     def _world_params(self, overrides: dict[str, float]) -> WorldParams:
