@@ -21,7 +21,8 @@ from motion_model.demo.shape import Demonstration, ShapeTemplate
 import numpy as np
 
 __all__ = [
-    'RELEASE_SLACK_S', 'MIN_TOSS_SPEED', 'min_toss_speed', 'RELEASE_SPEED_TOLERANCE', 'CATCH_SHARE', 'SHAPE_RATIO',
+    'RELEASE_SLACK_S', 'MIN_TOSS_SPEED', 'min_toss_speed', 'RELEASE_SPEED_TOLERANCE',
+    'CATCH_SHARE', 'SHAPE_RATIO',
     'PhaseInterval', 'phase_intervals', 'CycleMetrics', 'cycle_metrics', 'RunSummary',
     'summarize', 'demonstrated_catch_range', 'ReleaseSpeedCheck', 'CatchCheck', 'ShapeCheck',
     'QualityTargets', 'quality_targets',

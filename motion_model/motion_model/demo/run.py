@@ -238,7 +238,8 @@ def _print_cycles(recorder: Recorder, args: argparse.Namespace, phase_order: Tup
     while printed < min(ends, len(starts)):
         # Only the finished cycle's window: the monitor must stay quick to keep up.
         window = recorder.log(since=starts[printed])
-        metrics = cycle_metrics(window, phase_order[0], templates, min_toss_speed(TaskSpec.load(args.task)))
+        metrics = cycle_metrics(window, phase_order[0], templates,
+                                min_toss_speed(TaskSpec.load(args.task)))
         printed += 1
         if metrics:
             print(cycle_line(dataclasses.replace(metrics[0], index=printed), args.cycles,
