@@ -46,6 +46,7 @@ from motion_model.demo.shape import ShapeTemplate
 from motion_model.robot.joint_space import base_transform
 from motion_model.training.pipeline import load_recordings, retargeted_recording
 from motion_model.training.train_task import train_task, TRAINING_ERRORS
+import numpy as np
 import yaml
 
 if TYPE_CHECKING:
@@ -406,7 +407,8 @@ def run_loop(args: argparse.Namespace, out: pathlib.Path, model_path: pathlib.Pa
             args, overrides, domain, out / 'logs', phase_order, templates, children)
     INTERRUPT.check()
     save_log(out / 'demo_log.json', log)
-    metrics = cycle_metrics(log, phase_order[0], templates, min_toss_speed(TaskSpec.load(args.task)))
+    metrics = cycle_metrics(log, phase_order[0], templates,
+                            min_toss_speed(TaskSpec.load(args.task)))
     for m in metrics[printed:]:
         print(cycle_line(m, args.cycles, phase_order))
     summary = summarize(log, metrics, args.cycles, replans=int(result.replans))
@@ -426,6 +428,7 @@ def run_loop(args: argparse.Namespace, out: pathlib.Path, model_path: pathlib.Pa
               f'{time.monotonic() - t_pictures:.1f} s')
     for line in _targets(spec, model_path, demos, templates, metrics, summary, args.cycles):
         print(line)
+    print(_joint_speed_line(log, args.robot))
     # In trajectory mode the desired path is a plan, not a stream: only the hand's gaps count.
     gaps = longest_gaps(log, ('setpoint', 'ee') if args.mode == 'stream' else ('ee',))
     print('longest gap between samples: ' + ', '.join(
@@ -442,6 +445,20 @@ def run_loop(args: argparse.Namespace, out: pathlib.Path, model_path: pathlib.Pa
         print(f'demo: the server did not complete the run: {result.message}', file=sys.stderr)
         return 1
     return 0
+
+
+def _joint_speed_line(log: Any, robot: str) -> str:
+    """Say how close the arm's joints came to their speed limits, from its joint_states."""
+    kinematics = loop_config.arm_kinematics(robot)
+    times, q = log.joints.times, log.joints.values
+    if times.size < 3 or q.shape[1] != kinematics.size:
+        return 'joint speeds: not measured (no joint_states of the arm)'
+    speed = np.abs(np.gradient(q, times, axis=0))
+    ratio = speed / kinematics.limits.velocity
+    k, j = np.unravel_index(int(np.argmax(ratio)), ratio.shape)
+    return (f'joint speeds: at most {ratio[k, j]:.2f} of the URDF limits ('
+            f'{kinematics.joint_names[j]} {speed[k, j]:.3g} rad/s, limit '
+            f'{kinematics.limits.velocity[j]:.4g} rad/s), from the joint_states of the arm')
 
 
 def _chain(robot: str, arm: Dict[str, Any]) -> Any:
