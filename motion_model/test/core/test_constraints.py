@@ -176,22 +176,74 @@ def _objective(model, q, t):
 
 
 @settings(max_examples=25, deadline=None, derandomize=True)
-@given(vz=st.floats(-3.0, 3.0), vx=st.floats(-3.0, 3.0), duration=st.floats(0.2, 3.0),
-       free_duration=st.booleans())
-def test_closest_meets_the_constraint_to_1e_9(model, vz, vx, duration, free_duration):
-    try:
-        res = model.constrain_final_velocity(Q, duration, {'x': vx, 'z': vz},
-                                             free=('end.x', 'end.z', 'target.x'),
-                                             free_duration=free_duration)
-    except ConstraintError as exc:
-        # The closest point may need T <= 0 for a velocity far from any demonstrated: refused.
-        assert free_duration and 'fix the duration instead' in str(exc)
-        return
+@given(vz=st.floats(-3.0, 3.0), vx=st.floats(-3.0, 3.0), duration=st.floats(0.2, 3.0))
+def test_closest_meets_the_constraint_to_1e_9(model, vz, vx, duration):
+    # The duration fixed: always solvable (three free conditions, two velocities).
+    res = model.constrain_final_velocity(Q, duration, {'x': vx, 'z': vz},
+                                         free=('end.x', 'end.z', 'target.x'))
+    _assert_meets(model, res, [vx, vz])
+    assert res.duration == duration
+
+
+def _assert_meets(model, res, velocity):
     assert res.satisfied
-    assert_allclose(final_velocity(res.coefficients, res.duration), [vx, vz], atol=1e-9)
+    assert_allclose(final_velocity(res.coefficients, res.duration), velocity, atol=1e-9)
     assert_array_equal(res.conditions[:2], Q[:2])
     assert_array_equal(res.coefficients, model.coefficients(res.conditions))
-    assert free_duration or res.duration == duration
+
+
+def _closest_duration(model, velocity, start):
+    """Return the duration of the point closest to the training that meets `velocity`.
+
+    A general optimiser, without the bound T > 0: the constraint times T is linear in the
+    conditions and T, so the problem is convex and has one minimum, wherever it lies.
+    """
+    free = [2, 3, 4]
+
+    def unpack(x):
+        q = Q.copy()
+        q[free] = x[:3]
+        return q, x[3]
+
+    def constraint(x):
+        q, t = unpack(x)
+        p = model.coefficients(q)
+        return basis_derivative(1.0, p.shape[0] - 2)[0] @ p - np.asarray(velocity) * t
+
+    brute = optimize.minimize(lambda x: _objective(model, *unpack(x)), np.append(Q[free], start),
+                              method='SLSQP', tol=1e-14,
+                              constraints=[{'type': 'eq', 'fun': constraint}],
+                              options={'maxiter': 500})
+    assert brute.success and np.abs(constraint(brute.x)).max() < 1e-8
+    return float(brute.x[3])
+
+
+def test_a_free_duration_meets_the_constraint_or_is_refused_when_it_would_be_negative(model):
+    # A grid of final velocities, each from two starting durations (a free one does not
+    # depend on where it starts): the closest point needs T <= 0 for velocities far from any
+    # demonstrated (downwards here), which is refused; every other one meets the velocity.
+    met, refused = [], []
+    for vx in np.linspace(-3.0, 3.0, 7):
+        for vz in np.linspace(-3.0, 3.0, 7):
+            closest = _closest_duration(model, [vx, vz], 0.8)
+            assert abs(closest) > 1e-3, 'too near the boundary to tell the branch'
+            for start in (0.2, 3.0):
+                try:
+                    res = model.constrain_final_velocity(
+                        Q, start, {'x': vx, 'z': vz}, free=('end.x', 'end.z', 'target.x'),
+                        free_duration=True)
+                except ConstraintError as exc:
+                    assert 'fix the duration instead' in str(exc)
+                    refused.append((vx, vz, closest))
+                    continue
+                _assert_meets(model, res, [vx, vz])
+                assert res.duration == pytest.approx(closest, abs=1e-5)
+                met.append((vx, vz, closest))
+    # Each example through the branch the optimiser's duration says, and each branch taken by
+    # a good share of them.
+    assert [c for *_, c in met if c <= 0] == [] and [c for *_, c in refused if c >= 0] == []
+    assert len(met) + len(refused) == 98
+    assert len(met) >= 40 and len(refused) >= 30, (len(met), len(refused))
 
 
 @pytest.mark.parametrize('free_duration', [False, True])
