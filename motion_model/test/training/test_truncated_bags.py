@@ -4,7 +4,12 @@ The bundled bag is cut at eleven points found from its own structure (inside the
 header, its chunks, between records, in the summary, in the closing magic); each copy trains
 with a warning naming the messages and the time range lost, or fails with a clear error when
 too little is left; ``--strict`` refuses each.  The salvaged messages are checked against the
-intact bag: a prefix of its poses and events, exactly.
+intact bag: exactly the messages before the cut, counted here from the intact file's own
+records, and a prefix of its poses and events.
+
+"Before the cut" is what the cut leaves whole.  A chunk is zstd-compressed, and a compressed
+block decodes only whole, so in the chunk the file ends inside, a message counts when its record
+ends within the blocks that lie whole before the cut (:func:`_messages_before`).
 """
 
 import argparse
@@ -14,13 +19,15 @@ import pathlib
 import re
 import shutil
 
-from mcap.records import Chunk, DataEnd, Header
+from mcap.opcode import Opcode
+from mcap.records import Channel, Chunk, DataEnd, Header
 from mcap.stream_reader import StreamReader
 from motion_model.cli import train as train_cli
 from motion_model.core import TaskModel
 from motion_model.training import bag, pipeline as training
 import numpy as np
 import pytest
+import zstandard
 
 REPO = pathlib.Path(__file__).resolve().parents[3]
 BUNDLED = REPO / 'data' / 'juggling_demonstrations'
@@ -28,9 +35,55 @@ MCAP = 'juggling_demonstrations.mcap'
 TASK = REPO / 'motion_model' / 'config' / 'juggling_task.yaml'
 
 
+def _zstd_blocks(data):
+    """Return, per block of a one-frame zstd `data`, (its end in `data`, its decoded bytes).
+
+    The frame's layout per RFC 8878 (section 3.1.1): the header, then blocks of a 3-byte
+    header (bit 0 last, bits 1-2 the type, the rest the size) and their content.  What each
+    block decodes to is taken from the intact data, fed one whole block after another.
+    """
+    assert data[:4] == b'\x28\xb5\x2f\xfd'
+    descriptor = data[4]
+    single_segment = descriptor >> 5 & 1
+    position = (5 + (0 if single_segment else 1) + (0, 1, 2, 4)[descriptor & 3]
+                + (single_segment, 2, 4, 8)[descriptor >> 6])
+    ends = []
+    while True:
+        header = int.from_bytes(data[position:position + 3], 'little')
+        position += 3 + (1 if header >> 1 & 3 == 1 else header >> 3)     # RLE: one byte
+        ends.append(position)
+        if header & 1:
+            break
+    decoder = zstandard.ZstdDecompressor().decompressobj()
+    decoded, start = [], 0
+    for end in ends:
+        decoded.append(len(decoder.decompress(data[start:end])))
+        start = end
+    return list(zip(ends, decoded))
+
+
+def _chunk_messages(chunk):
+    """Return (channel id, end of its record in the decoded chunk) of each message, in order."""
+    data = zstandard.ZstdDecompressor().decompress(chunk.data,
+                                                   max_output_size=chunk.uncompressed_size)
+    position, messages = 0, []
+    while position < len(data):
+        opcode, length = data[position], int.from_bytes(data[position + 1:position + 9], 'little')
+        position += 9 + length
+        if opcode == Opcode.MESSAGE:    # its channel id comes first
+            messages.append((int.from_bytes(data[position - length:position - length + 2],
+                                            'little'), position))
+    return messages
+
+
 def _layout():
-    """Return (end of the header record, [(start, end) of each chunk], end of DataEnd, size)."""
-    spans, header_end, data_end = [], None, None
+    """Return the intact file's structure.
+
+    (end of the header record, [(start, end) of each chunk], end of DataEnd, size, topics by
+    channel id, and per chunk: where its compressed data starts in the file, its zstd blocks
+    (:func:`_zstd_blocks`) and its messages (:func:`_chunk_messages`)).
+    """
+    spans, header_end, data_end, topics, chunks = [], None, None, {}, []
     with open(BUNDLED / MCAP, 'rb') as stream:
         start = 8
         for record in StreamReader(stream, emit_chunks=True).records:
@@ -39,13 +92,19 @@ def _layout():
                 header_end = end
             elif isinstance(record, Chunk):
                 spans.append((start, end))
+                assert record.compression == 'zstd'
+                data_start = end - len(record.data)
+                chunks.append((data_start, _zstd_blocks(record.data), _chunk_messages(record)))
+                assert sum(size for _, size in chunks[-1][1]) == record.uncompressed_size
             elif isinstance(record, DataEnd):
                 data_end = end
+            elif isinstance(record, Channel):
+                topics[record.id] = record.topic
             start = end
-    return header_end, spans, data_end, (BUNDLED / MCAP).stat().st_size
+    return header_end, spans, data_end, (BUNDLED / MCAP).stat().st_size, topics, chunks
 
 
-HEADER_END, CHUNKS, DATA_END, SIZE = _layout()
+HEADER_END, CHUNKS, DATA_END, SIZE, TOPICS, CHUNK_CONTENTS = _layout()
 # (name, byte count kept): the cuts.
 CUTS = [
     ('in the opening magic', 4),
@@ -60,6 +119,25 @@ CUTS = [
     ('in the summary', DATA_END + 100),
     ('in the closing magic', SIZE - 3),
 ]
+
+
+def _messages_before(keep):
+    """Return {topic: messages} that a file cut after `keep` bytes holds whole.
+
+    Every message of a chunk that ends before the cut; in the chunk the cut falls inside, the
+    messages whose record ends within its zstd blocks that lie whole before the cut.
+    """
+    counts = dict.fromkeys(TOPICS.values(), 0)
+    for (start, end), (data_start, blocks, messages) in zip(CHUNKS, CHUNK_CONTENTS):
+        if keep >= end:
+            decoded = sum(size for _, size in blocks)
+        elif keep > data_start:
+            decoded = sum(size for block_end, size in blocks if data_start + block_end <= keep)
+        else:
+            decoded = 0
+        for channel, record_end in messages:
+            counts[TOPICS[channel]] += record_end <= decoded
+    return counts
 
 
 def _run(argv):
@@ -90,6 +168,18 @@ def test_the_cuts_are_where_they_say():
     assert all(0 < keep < SIZE for _, keep in CUTS)
 
 
+def test_the_messages_before_each_cut_are_counted_from_the_file(intact):
+    # After the last chunk: all of them, as the bag reader counts them.
+    assert _messages_before(DATA_END) == {'/tracker/pose_1': intact.times.size,
+                                          '/events': len(intact.events)}
+    # Between chunks: the chunks before.  Inside one: some of its messages, more the later the
+    # cut, none before its first whole block.
+    first = _messages_before(CHUNKS[0][1])['/tracker/pose_1']
+    inside = [_messages_before(keep)['/tracker/pose_1'] for _, keep in CUTS[2:5]]
+    assert inside[0] == 0 and 0 < inside[1] < inside[2] < first
+    assert 0 < _messages_before((CHUNKS[1][0] + CHUNKS[1][1]) // 2)['/tracker/pose_1'] - first
+
+
 @pytest.mark.parametrize('where, keep', CUTS, ids=[name for name, _ in CUTS])
 def test_a_cut_bag_trains_on_its_complete_messages_or_says_why_not(tmp_path, intact, where,
                                                                    keep):
@@ -97,18 +187,21 @@ def test_a_cut_bag_trains_on_its_complete_messages_or_says_why_not(tmp_path, int
     model_path = tmp_path / 'model.json'
     status, out, err = _run([str(path), '--task', str(TASK), '-o', str(model_path),
                              '--no-progress', '-q'])
-    with pytest.warns(bag.DamagedBagWarning) if keep > CHUNKS[0][0] + 200 else \
+    before = _messages_before(keep)
+    poses, events = before['/tracker/pose_1'], before['/events']
+    with pytest.warns(bag.DamagedBagWarning) if poses else \
             pytest.raises(bag.CorruptBagError, match='before its first complete message'):
         salvaged = bag.read_recording(path, strict=False)
-    if keep <= CHUNKS[0][0] + 200:
+    if not poses:
         # Nothing complete: a clear error, no model.
         assert status == 1 and not model_path.exists()
         assert err.startswith(f'motion-model train: error: {path}: cut off before its first '
                               'complete message'), err
         return
-    # What was read is exactly what the intact bag has first: no byte of garbage.
+    # What was read is exactly what the cut left whole, and what the intact bag has first: no
+    # message lost that the cut left, no byte of garbage.
     k = salvaged.times.size
-    assert 0 < k <= intact.times.size
+    assert (k, len(salvaged.events)) == (poses, events)
     np.testing.assert_array_equal(salvaged.times, intact.times[:k])
     np.testing.assert_array_equal(salvaged.positions, intact.positions[:k])
     assert [e.name for e in salvaged.events] == [e.name for e in intact.events[:len(
