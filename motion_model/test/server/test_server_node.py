@@ -653,13 +653,21 @@ def test_a_urdf_without_the_tip_link_is_refused_by_name(domain_id, ros_node, tmp
         assert 'gripper' in proc.output()
 
 
+# Set (`.ci/run` sets it): a missing control_msgs fails the FollowJointTrajectory tests instead
+# of skipping them, as it fails the launch and CLI tests without the ROS tools.
+REQUIRE = 'MOTION_MODEL_REQUIRE_ROS_TOOLS'
+
+
 def _control_msgs():
     try:
         from control_msgs.action import FollowJointTrajectory
     except ImportError as error:
-        pytest.skip(f'control_msgs is not installed ({error}): the FollowJointTrajectory modes '
-                    'need it; extract ../shared/vendor/control_msgs-6.8.0-trimmed-src.tar.gz in '
-                    "the project root and run `make env` (or the Makefile's colcon build)")
+        message = (f'control_msgs is not installed ({error}): the FollowJointTrajectory modes '
+                   'need it; build the vendored control_msgs with `make env ROS_VENDOR_DIR=DIR` '
+                   '(DIR holding control_msgs-*-trimmed-src.tar.gz, e.g. ../shared/vendor)')
+        if os.environ.get(REQUIRE) == '1':
+            pytest.fail(f'{REQUIRE}=1 but {message}', pytrace=False)
+        pytest.skip(message)
     return FollowJointTrajectory
 
 
