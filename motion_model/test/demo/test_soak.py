@@ -3,9 +3,11 @@
 The 2-minute soak is the real thing (`make soak` for 2 minutes): the loop's nodes and the
 recording set-up as processes over DDS, every fault kind injected at least once. It asserts
 what the report must show: no crash, no traceback, no point beyond the limits, every kind
-injected, and a catch after every fault.
+injected, a catch within the resume deadline after every fault, and at most the bounded share of
+the tosses dropped.
 """
 
+import dataclasses
 import json
 import math
 import os
@@ -15,8 +17,10 @@ import sys
 from builtin_interfaces.msg import Duration
 from motion_model.demo import loop_config
 from motion_model.testing.soak.checks import beyond_limits, hand_beyond_limits, interpolated_peaks
-from motion_model.testing.soak.report import fault_summary, rss_growth, TARGETS, targets
-from motion_model.testing.soak.schedule import Fault, FAULT_KINDS, first_after, schedule, SoakError
+from motion_model.testing.soak.report import (DROP_RATE_LIMIT, fault_summary,
+                                              RESUME_DEADLINE_S, rss_growth, TARGETS, targets)
+from motion_model.testing.soak.schedule import (Fault, FAULT_KINDS, first_after, first_fresh_catch,
+                                                schedule, SoakError)
 import numpy as np
 import pytest
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
@@ -48,6 +52,15 @@ def test_first_after():
     assert first_after([1.0, 2.0, 5.0], 0.5) == pytest.approx(0.5)
     assert first_after([1.0, 2.0], 2.5) is None
     assert first_after([], 0.0) is None
+
+
+def test_a_fresh_catch_is_of_a_ball_tossed_after_the_time():
+    tosses, catches = [1.0, 3.0, 5.0], [2.0, 6.0]      # the toss at 3 s dropped
+    # At 1.5 s the ball tossed at 1 s flies: its catch at 2 s does not count.
+    assert first_fresh_catch(tosses, catches, 1.5) == pytest.approx(4.5)
+    assert first_fresh_catch(tosses, catches, 0.5) == pytest.approx(1.5)
+    assert first_fresh_catch(tosses, catches, 5.5) is None
+    assert first_fresh_catch(tosses, [2.0], 1.5) is None
 
 
 def _trajectory(names, positions, velocities=None):
@@ -129,7 +142,8 @@ def _report(**changes):
                     resume_tracker_s=0.5 if kind == 'tracker_replug' else None)
               for i, kind in enumerate(FAULT_KINDS)]
     report = {'fault_summary': fault_summary(faults), 'crashes': [], 'stalls': [],
-              'tracebacks': {'arm_sim': 0}, 'catches': 30, 'exit_codes': {'arm_sim': 0},
+              'tracebacks': {'arm_sim': 0}, 'catches': 30, 'drops': 3, 'tosses': 33,
+              'exit_codes': {'arm_sim': 0},
               'limits': {'points_beyond': 0, 'messages': 100},
               'rss': [{'node': 'arm_sim', 'growth': rss_growth(100, 105)}]}
     report.update(changes)
@@ -147,10 +161,15 @@ def test_targets_met_and_each_one_missed():
         'rss_growth': _report(rss=[{'node': 'arm_sim', 'growth': rss_growth(100, 111)}]),
         'beyond_limits': _report(limits={'points_beyond': 1, 'messages': 100}),
         'clean_exit': _report(exit_codes={'arm_sim': -2}),
+        'drop_rate': _report(drops=4, tosses=34),
     }
     for name, report in missed.items():
         result = targets(report)
         assert [n for n, e in result.items() if not e['met']] == [name]
+    # At the bound it is met; with no toss at all it is not.
+    assert targets(_report(drops=1, tosses=10))['drop_rate'] == {
+        'value': 0.1, 'met': True, 'target': TARGETS['drop_rate']}
+    assert not targets(_report(catches=0, drops=0, tosses=0))['drop_rate']['met']
 
 
 def test_a_fault_without_a_catch_after_it_or_not_injected_misses_its_target():
@@ -169,6 +188,23 @@ def test_a_fault_without_a_catch_after_it_or_not_injected_misses_its_target():
     faults[1].injected = True
     faults[2].expected = False      # e.g. a corrupt model accepted
     assert not targets(_report(fault_summary=fault_summary(faults)))['answers']['met']
+
+
+def test_a_fault_resumes_only_within_the_deadline():
+    faults = [Fault(kind, 30.0, 30.0, 31.0, True, True, resume_catch_s=RESUME_DEADLINE_S,
+                    resume_tracker_s=RESUME_DEADLINE_S) for kind in FAULT_KINDS]
+    assert targets(_report(fault_summary=fault_summary(faults)))['resumed']['met']
+    # A catch later than the deadline is no resumption, nor are tracker poses late after a
+    # replug, even when the catch came in time.
+    for attribute, kind in (('resume_catch_s', FAULT_KINDS[0]),
+                            ('resume_tracker_s', 'tracker_replug')):
+        late = [dataclasses.replace(f) for f in faults]
+        fault = next(f for f in late if f.kind == kind)
+        setattr(fault, attribute, RESUME_DEADLINE_S + 0.01)
+        summary = fault_summary(late)
+        assert summary[kind]['resumed'] == 0 and summary[kind]['injected'] == 1
+        result = targets(_report(fault_summary=summary))
+        assert not result['resumed']['met'] and result['resumed']['value'] == 1
 
 
 @pytest.mark.timeout(300)
@@ -191,9 +227,21 @@ def test_a_two_minute_soak_survives_every_fault(tmp_path, domain_id):
     assert all(entry['injected'] >= 1 for entry in summary.values()), summary
     assert all(entry['expected'] == entry['injected'] for entry in summary.values()), \
         [f for f in report['faults'] if not f['expected']]
-    assert all(entry['resumed'] == entry['injected'] for entry in summary.values()), \
-        [f for f in report['faults'] if f['resume_catch_s'] is None]
-    assert report['catches'] > 10 and report['cycles'] > 10
+
+    # Every fault followed by a catch within the deadline (a replug also by tracker poses).
+    def late(wait):
+        return wait is None or wait > RESUME_DEADLINE_S
+
+    injected = [f for f in report['faults'] if f['injected']]
+    assert [f for f in injected if late(f['resume_catch_s']) or (
+        f['kind'] == 'tracker_replug' and late(f['resume_tracker_s']))] == []
+    assert all(entry['resumed'] == entry['injected'] for entry in summary.values()), summary
+    # The drops bounded, those the faults cost included; and the loop ran the whole time: a
+    # cycle takes about 2 s, and the run's 120 s less the goals' gaps and the faults' pauses
+    # leave room for some 50.
+    assert report['tosses'] >= 30 and report['catches'] + report['drops'] <= report['tosses']
+    assert report['drops'] <= DROP_RATE_LIMIT * report['tosses'], (
+        report['drops'], report['tosses'], report['cycle_end_reasons'])
     assert all(math.isfinite(f['ended_s']) for f in report['faults'])
     assert all(code == 0 for code in report['exit_codes'].values()), report['exit_codes']
     missed = [name for name, entry in report['targets'].items() if not entry['met']]

@@ -12,30 +12,46 @@ from typing import Any, Dict, List, Optional, Sequence, Tuple
 
 from motion_model.testing.soak.schedule import Fault, FAULT_KINDS
 
-__all__ = ['TARGETS', 'RSS_GROWTH_LIMIT', 'fault_summary', 'rss_growth', 'targets',
-           'table_lines']
+__all__ = ['TARGETS', 'RSS_GROWTH_LIMIT', 'DROP_RATE_LIMIT', 'RESUME_DEADLINE_S',
+           'fault_summary', 'rss_growth', 'drop_rate', 'targets', 'table_lines']
+
+RSS_GROWTH_LIMIT = 0.10
+# The loop has resumed after a fault when it catches a ball tossed after the fault's end within
+# this long of that end [s]: six cycles of about 2 s.  A fault may cost the cycle it hit and
+# the next; a cancelled goal ends at the server's pace and the next starts GOAL_GAP_S later;
+# a loaded machine slows every step.  Measured to the next catch of any ball: 4.8 s at most
+# over every kind in a 30-minute soak, 5.8 s after a cancel in a 2-minute soak at load 12; a
+# ball tossed after the fault adds at most the cycle of the ball that was flying.
+RESUME_DEADLINE_S = 12.0
+# At most this share of the tosses dropped, those the faults cost included (30-minute soak:
+# 1.3 %, 11 of 869; a 2-minute one at load 12: none of 53).
+DROP_RATE_LIMIT = 0.10
 
 #: What a soak must show; any one missed makes the exit code 1.
 TARGETS = {
     'crashes': 'no node exited on its own',
     'stalls': 'no 30 s without a phase start or end while a goal ran (STALL_S)',
     'tracebacks': "no traceback in any node's log",
-    'rss_growth': 'resident memory of every node grew by less than 10% after the warm-up',
+    'rss_growth': f'resident memory of every node grew by less than {RSS_GROWTH_LIMIT:.0%} '
+                  'after the warm-up',
     'beyond_limits': 'no joint trajectory point beyond the URDF limits, no hand plan point '
                      "beyond the server's max_velocity or max_acceleration",
     'faults_injected': 'every fault kind injected at least once',
     'answers': 'every good model loaded, every corrupt one refused',
-    'resumed': 'a catch after every fault (and tracker poses after every replug)',
+    'resumed': f'a catch within {RESUME_DEADLINE_S:g} s of the end of every fault, and tracker '
+               'poses within it after every replug (RESUME_DEADLINE_S)',
+    'drop_rate': f'at most {DROP_RATE_LIMIT:.0%} of the tosses dropped, faults included '
+                 '(DROP_RATE_LIMIT)',
     'clean_exit': 'every node exited with 0 on SIGINT at the end',
 }
-RSS_GROWTH_LIMIT = 0.10
 
 
 def fault_summary(faults: Sequence[Fault]) -> Dict[str, Dict[str, Any]]:
     """Return per kind: how many injected, answered as expected, resumed, and resume times [s].
 
-    Only injected faults count; ``resumed`` counts those followed by a catch (for
-    ``tracker_replug`` also by a tracker pose).
+    Only injected faults count; ``resumed`` counts those followed by a catch within
+    :data:`RESUME_DEADLINE_S` of their end (``tracker_replug`` also by a tracker pose within
+    it).
     """
     summary: Dict[str, Dict[str, Any]] = {}
     for kind in FAULT_KINDS:
@@ -52,9 +68,15 @@ def fault_summary(faults: Sequence[Fault]) -> Dict[str, Dict[str, Any]]:
 
 
 def _resumed(fault: Fault) -> bool:
-    if fault.kind == 'tracker_replug' and fault.resume_tracker_s is None:
-        return False
-    return fault.resume_catch_s is not None
+    waits = [fault.resume_catch_s]
+    if fault.kind == 'tracker_replug':
+        waits.append(fault.resume_tracker_s)
+    return all(wait is not None and wait <= RESUME_DEADLINE_S for wait in waits)
+
+
+def drop_rate(drops: int, tosses: int) -> Optional[float]:
+    """Return the share of `tosses` dropped (None without a toss)."""
+    return drops / tosses if tosses > 0 else None
 
 
 def rss_growth(start: Optional[int], end: Optional[int]) -> Optional[float]:
@@ -73,6 +95,8 @@ def targets(report: Dict[str, Any]) -> Dict[str, Dict[str, Any]]:
     unresumed = sum(s['injected'] - s['resumed'] for s in summary.values())
     not_injected = [k for k, s in summary.items() if s['injected'] == 0]
     unclean = {k: v for k, v in report['exit_codes'].items() if v != 0}
+    dropped = drop_rate(report['drops'], report['tosses'])
+    shown = None if dropped is None else round(dropped, 4)
     values: Dict[str, Tuple[Any, bool]] = {
         'crashes': (len(report['crashes']), not report['crashes']),
         'stalls': (len(report['stalls']), not report['stalls']),
@@ -86,6 +110,7 @@ def targets(report: Dict[str, Any]) -> Dict[str, Dict[str, Any]]:
         'faults_injected': (not_injected or 'all', not not_injected),
         'answers': (unanswered, unanswered == 0),
         'resumed': (unresumed, unresumed == 0 and report['catches'] > 0),
+        'drop_rate': (shown, dropped is not None and dropped <= DROP_RATE_LIMIT),
         'clean_exit': (unclean or 'all 0', not unclean),
     }
     return {name: {'value': value, 'met': met, 'target': TARGETS[name]}

@@ -13,9 +13,9 @@ last `tail` of the run, which is left for the loop to show that it resumed. The 
 table on stdout and a JSON file) has the crashes, the tracebacks in the nodes' logs, the
 resident memory of each node after the warm-up and at the end, the joint trajectories sent
 beyond the URDF's limits, the cycles and catches, and per fault kind the time from the fault's
-end to the next catch and the next cycle (for the tracker, to its next pose). The exit code
-is 1 when a target is missed (see :data:`~motion_model.testing.soak.report.TARGETS`), 130 on
-Ctrl-C.
+end to the next catch of a ball tossed after it and to the next cycle (for the tracker, to its
+next pose). The exit code is 1 when a target is missed (see
+:data:`~motion_model.testing.soak.report.TARGETS`), 130 on Ctrl-C.
 """
 
 from __future__ import annotations
@@ -36,8 +36,10 @@ from motion_model.demo import loop_config
 from motion_model.demo import run as demo
 from motion_model.testing.soak.faults import corrupt_copies, FaultInjector
 from motion_model.testing.soak.processes import NODES, RECORDING_NS, SoakNodes
-from motion_model.testing.soak.report import fault_summary, table_lines, targets
-from motion_model.testing.soak.schedule import Fault, first_after, schedule, SoakError
+from motion_model.testing.soak.report import (fault_summary, RESUME_DEADLINE_S, table_lines,
+                                              targets)
+from motion_model.testing.soak.schedule import (Fault, first_after, first_fresh_catch, schedule,
+                                                SoakError)
 import numpy as np
 
 if TYPE_CHECKING:
@@ -201,7 +203,8 @@ class Soak:
         watcher, goals = self.watcher, self.goals
         for fault in faults:
             if fault.injected:
-                fault.resume_catch_s = first_after(watcher.catches, fault.ended_s)
+                fault.resume_catch_s = first_fresh_catch(watcher.tosses, watcher.catches,
+                                                         fault.ended_s)
                 fault.resume_cycle_s = first_after(watcher.cycles, fault.ended_s)
         report: Dict[str, Any] = {
             'seed': self.args.seed, 'minutes': self.args.minutes, 'duration_s': run_s,
@@ -248,6 +251,9 @@ def _check(parser: argparse.ArgumentParser, args: argparse.Namespace) -> None:
         parser.error('--minutes must be positive')
     if args.warmup < 0 or args.tail < 0 or not args.fault_interval > 0:
         parser.error('--warmup and --tail must be >= 0, --fault-interval > 0')
+    if args.tail < RESUME_DEADLINE_S:
+        # The last fault must have the time the loop is given to resume.
+        parser.error(f'--tail must be at least the resume deadline, {RESUME_DEADLINE_S:g} s')
 
 
 def run(args: argparse.Namespace) -> int:

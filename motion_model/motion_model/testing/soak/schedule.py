@@ -13,7 +13,8 @@ from typing import List, Optional, Sequence
 
 import numpy as np
 
-__all__ = ['FAULT_KINDS', 'MIN_SLOT_S', 'SoakError', 'Fault', 'schedule', 'first_after']
+__all__ = ['FAULT_KINDS', 'MIN_SLOT_S', 'SoakError', 'Fault', 'schedule', 'first_after',
+           'first_fresh_catch']
 
 FAULT_KINDS = ('target_within_reach', 'target_beyond_reach', 'tracking_error_burst',
                'ee_pose_silence', 'model_reload_good', 'model_reload_corrupt', 'arm_restart',
@@ -38,7 +39,7 @@ class Fault:
     injected: bool = False          # False: it could not be injected (e.g. no goal to cancel)
     expected: bool = True           # the system answered as it must (e.g. corrupt refused)
     detail: str = ''
-    resume_catch_s: Optional[float] = None      # fault end -> next catch
+    resume_catch_s: Optional[float] = None      # fault end -> catch of a ball tossed after it
     resume_cycle_s: Optional[float] = None      # fault end -> next end of a cycle
     resume_tracker_s: Optional[float] = None    # tracker_replug: plugged in -> next pose
 
@@ -75,3 +76,18 @@ def first_after(times: Sequence[float], t: float) -> Optional[float]:
     """Return the time from `t` to the first of the sorted `times` after it (None: none)."""
     i = int(np.searchsorted(np.asarray(times, dtype=float), t, side='right'))
     return None if i >= len(times) else float(times[i]) - t
+
+
+def first_fresh_catch(tosses: Sequence[float], catches: Sequence[float], t: float
+                      ) -> Optional[float]:
+    """Return the time from `t` to the first catch of a ball tossed after `t` (None: none).
+
+    A ball already flying at `t` does not count: its catch shows nothing of what the loop does
+    after `t`, e.g. after a goal was cancelled while the ball flew.  `tosses` and `catches`
+    are sorted times.
+    """
+    toss = first_after(tosses, t)
+    if toss is None:
+        return None
+    catch = first_after(catches, t + toss)
+    return None if catch is None else toss + catch

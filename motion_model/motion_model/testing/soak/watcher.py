@@ -55,6 +55,7 @@ class Watcher:
         self.kinematics = kinematics
         self.hand_limits = hand_limits
         self.catches: List[float] = []
+        self.tosses: List[float] = []
         self.cycles: List[float] = []
         self.counts = {'toss': 0, 'catch': 0, 'drop': 0}
         self.phase_running = False
@@ -142,6 +143,8 @@ class Watcher:
             self.counts[msg.name] += 1
         if msg.name == 'catch':
             self.catches.append(self.clock())
+        elif msg.name == 'toss':
+            self.tosses.append(self.clock())
 
     def _on_ee_pose(self, data: Any) -> None:
         self.ee_poses += 1
