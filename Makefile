@@ -10,8 +10,11 @@
 # the `ros2` command line (ros2-launch-cli-src.tar.gz) and of the trimmed control_msgs
 # (control_msgs-*-trimmed-src.tar.gz): `make env ROS_VENDOR_DIR=../shared/vendor` extracts them
 # into vendor-src/ (git-ignored) and colcon builds them with the project. Without it they are
-# not built, and the launch and CLI tests skip saying so. With ROS 2 from apt sourced, launch,
-# launch_testing and ros2cli come from the installation and the variable is ignored.
+# not built, and the launch, CLI and FollowJointTrajectory tests skip saying so.
+# ROS_VENDOR_SOURCES picks which of the two (default both): `ROS_VENDOR_SOURCES=control_msgs`
+# builds control_msgs alone (.ci/run's Jazzy pass, whose tests need no launch stack). With ROS 2
+# from apt sourced, launch, launch_testing and ros2cli come from the installation and the
+# variable is ignored.
 SHELL := /bin/bash
 .SHELLFLAGS := -eo pipefail -c
 PYTHON ?= python3
@@ -39,23 +42,31 @@ BUILD_INPUTS := $(wildcard motion_model_interfaces/msg/*.msg motion_model_interf
 	motion_model_interfaces/package.xml motion_model/package.xml motion_model/setup.py \
 	motion_model/setup.cfg $(wildcard motion_model/launch/*.py motion_model/config/*.yaml)
 
-# The vendored sources: each tarball is extracted once into vendor-src/, stamped by its name.
+# The vendored sources: each tarball is extracted once into vendor-src/, stamped by its name;
+# colcon builds the folders of the tarballs picked (both distributions share the sources).
 VENDOR_SRC := vendor-src
+ROS_VENDOR_SOURCES ?= ros2-launch-cli control_msgs
+VENDOR_PATTERN.ros2-launch-cli := ros2-launch-cli-src.tar.gz
+VENDOR_PATTERN.control_msgs := control_msgs-*-trimmed-src.tar.gz
+$(foreach source,$(ROS_VENDOR_SOURCES),$(if $(VENDOR_PATTERN.$(source)),,$(error \
+	ROS_VENDOR_SOURCES=$(ROS_VENDOR_SOURCES): $(source) is not one of ros2-launch-cli, control_msgs)))
 APT_ROS := $(filter /opt/ros/%,$(subst :, ,$(AMENT_PREFIX_PATH)))
 ifneq ($(ROS_VENDOR_DIR),)
 ifneq ($(APT_ROS),)
 $(info ROS 2 from $(firstword $(APT_ROS)) is sourced: launch and ros2cli come from it; \
 	ROS_VENDOR_DIR ignored)
 else
-VENDOR_TARBALLS := $(wildcard $(ROS_VENDOR_DIR)/ros2-launch-cli-src.tar.gz \
-	$(ROS_VENDOR_DIR)/control_msgs-*-trimmed-src.tar.gz)
+VENDOR_TARBALLS := $(wildcard $(foreach source,$(ROS_VENDOR_SOURCES),\
+	$(ROS_VENDOR_DIR)/$(VENDOR_PATTERN.$(source))))
 ifeq ($(VENDOR_TARBALLS),)
-$(error ROS_VENDOR_DIR=$(ROS_VENDOR_DIR) holds neither ros2-launch-cli-src.tar.gz nor \
-	control_msgs-*-trimmed-src.tar.gz)
+$(error ROS_VENDOR_DIR=$(ROS_VENDOR_DIR) holds none of \
+	$(foreach source,$(ROS_VENDOR_SOURCES),$(VENDOR_PATTERN.$(source))))
 endif
 endif
 endif
 VENDOR_STAMPS := $(addprefix $(VENDOR_SRC)/.,$(notdir $(VENDOR_TARBALLS)))
+VENDOR_FOLDERS := $(addprefix $(VENDOR_SRC)/,$(sort $(foreach tarball,$(VENDOR_TARBALLS),\
+	$(shell tar -tzf $(tarball) | sed -n 's|/.*||p' | sort -u))))
 RUN := . scripts/env.sh &&
 
 .PHONY: env demo soak test bench docs lint clean
@@ -74,8 +85,8 @@ $(VENDOR_SRC)/.%: $(ROS_VENDOR_DIR)/%
 	tar -xzf $< -C $(VENDOR_SRC)
 	@touch $@
 
-# The project's two packages, and with ROS_VENDOR_DIR what vendor-src/ holds.
-BASE_PATHS := motion_model motion_model_interfaces $(if $(VENDOR_TARBALLS),$(VENDOR_SRC))
+# The project's two packages, and with ROS_VENDOR_DIR the vendored ones picked.
+BASE_PATHS := motion_model motion_model_interfaces $(VENDOR_FOLDERS)
 COLCON_BUILD = . $(VENV)/bin/activate && AMENT_PREFIX_PATH=$$VIRTUAL_ENV \
 	CMAKE_PREFIX_PATH=$$VIRTUAL_ENV colcon --log-base $(COLCON_LOG) build --build-base $(BUILD) \
 	--install-base $(INSTALL) --base-paths $(BASE_PATHS) --symlink-install \
