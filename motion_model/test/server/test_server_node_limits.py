@@ -81,6 +81,12 @@ def _continuous(plans):
         assert_allclose(v_new[0], v_old[k], atol=1e-9)
 
 
+# The target's jumps from the phase's planned end [m] (x, z): each comes once the replan of the
+# one before it is in, so that each must give a replan of its own.
+JUMPS = ([0.0, -0.12], [0.08, -0.16], [-0.04, -0.2])
+ATTEMPTS = 3
+
+
 def test_nothing_sent_is_beyond_the_hands_limits_when_the_target_jumps(
         domain_id, ros_node, tmp_path, model_file, timed_task_file):
     from trajectory_msgs.msg import JointTrajectory, MultiDOFJointTrajectory
@@ -97,32 +103,45 @@ def test_nothing_sent_is_beyond_the_hands_limits_when_the_target_jumps(
         client = _discovered(ros_node, proc, publishers=('joint_trajectory',
                                                          'cartesian_trajectory', 'phase'),
                              subscribers=('target',))
-        result = _run_phase(ros_node, proc, client, 'down')
-        wait_for(ros_node, lambda: hands.messages, 10.0, 'the first trajectory', [proc])
-        start = _phase_events(phases, 'down', PhaseEvent.START)[0]
-        end = np.array(start.conditions[2:])
-        for jump in ([0.0, -0.12], [0.08, -0.16], [-0.04, -0.2]):
-            spin_for(ros_node, 0.08)
-            target_pub.publish(_target(*(end + np.array(jump))))
-        wait_for(ros_node, result.done, 15.0, 'the end of down', [proc])
-        res = result.result().result
-        wait_for(ros_node, lambda: len(hands.messages) == 1 + res.replans
-                 and len(joints.messages) == len(hands.messages), 5.0, 'every tail', [proc])
+        for _ in range(ATTEMPTS):
+            first, joints_first = len(hands.messages), len(joints.messages)
+            starts = len(_phase_events(phases, 'down', PhaseEvent.START))
+            result = _run_phase(ros_node, proc, client, 'down')
+            wait_for(ros_node, lambda: len(hands.messages) > first
+                     and len(_phase_events(phases, 'down', PhaseEvent.START)) > starts, 10.0,
+                     'the first trajectory', [proc])
+            start = _phase_events(phases, 'down', PhaseEvent.START)[-1]
+            end = np.array(start.conditions[2:])
+            for jump in JUMPS:
+                received = len(hands.messages)
+                target_pub.publish(_target(*(end + np.array(jump))))
+                wait_for(ros_node, lambda: len(hands.messages) > received or result.done(),
+                         10.0, 'the replan', [proc])
+            wait_for(ros_node, result.done, 15.0, 'the end of down', [proc])
+            res = result.result().result
+            assert res.success, res.message
+            wait_for(ros_node, lambda: len(hands.messages) == first + 1 + res.replans
+                     and len(joints.messages) - joints_first == len(hands.messages) - first,
+                     5.0, 'every tail', [proc])
+            # Every jump replanned, unless a loaded machine delivered one after the last point
+            # at which the phase may still be replanned (min_replan_horizon_s), where the server
+            # rightly keeps its plan: that phase shows less, and is run again.
+            if res.replans == len(JUMPS):
+                break
         output = proc.output()
-    assert res.success, res.message
-    assert res.replans >= 2, output
+    assert res.replans == len(JUMPS), output
     assert 're-timed from' in output and 'to meet the limits' in output, output
     # Every point of every trajectory sent: the hand's speed and acceleration within the
     # limits, the joints' speeds within the URDF's (10 and 15 rad/s).
-    plans = [_hand(m) for m in hands.messages]
+    plans = [_hand(m) for m in hands.messages[first:]]
     _within(plans)
-    for msg in joints.messages:
+    for msg in joints.messages[joints_first:]:
         _, _, qd, _ = _points(msg)
         assert np.all(np.abs(qd) <= [10.0, 15.0])
     # Each tail takes over on a point of the trajectory before it, with its position and
     # velocity; the last reaches the last target, later than the first plan ended.
     _continuous(plans)
-    assert_allclose(plans[-1][1][-1, [0, 2]], end + np.array([-0.04, -0.2]), atol=1e-9)
+    assert_allclose(plans[-1][1][-1, [0, 2]], end + np.array(JUMPS[-1]), atol=1e-9)
     assert plans[-1][0][-1] > plans[0][0][-1] + 0.02
 
 
