@@ -93,6 +93,18 @@ def is_hold(msg):
         and not any(msg.points[0].accelerations)
 
 
+def the_hold(messages):
+    """Return (the last plan, the hold) of joint trajectories that must end in one hold.
+
+    Counted as they matter, not as they came: any number of plans (a phase can start or a
+    replan come while the test acts), then exactly one hold, and nothing after it.
+    """
+    holds = [k for k, m in enumerate(messages) if is_hold(m)]
+    assert holds == [len(messages) - 1] and len(messages) >= 2, \
+        [len(m.points) for m in messages]
+    return messages[-2], messages[-1]
+
+
 def planned_at(plan, t):
     """Return the joint positions of a JointTrajectory at time t [s] (interpolated)."""
     t0 = plan.header.stamp.sec + 1e-9 * plan.header.stamp.nanosec
@@ -148,23 +160,22 @@ def test_configure_activate_deactivate_through_the_lifecycle_services(
         for key in ('replans_per_s', 'replans', 'tick_overruns', 'limit_refusals', 'safe_stops'):
             assert key in values
         spin_for(ros_node, 0.15)
-        plans = len(joints.messages)
-        plan = joints.messages[-1]
+        assert not any(is_hold(m) for m in joints.messages)
         assert transition(ros_node, Transition.TRANSITION_DEACTIVATE)
         assert state_of(ros_node) == State.PRIMARY_STATE_INACTIVE
         wait_for(ros_node, result.done, 10.0, 'the result of the deactivated run', [proc])
         res = result.result()
         assert res.status == 6 and not res.result.success     # GoalStatus.STATUS_ABORTED
         assert res.result.message == 'deactivated'
-        wait_for(ros_node, lambda: len(joints.messages) > plans, 5.0, 'the hold', [proc])
-        hold = joints.messages[plans]
-        assert is_hold(hold), hold
+        wait_for(ros_node, lambda: any(is_hold(m) for m in joints.messages), 5.0, 'the hold',
+                 [proc])
+        assert [m for m in phases.messages if m.kind == PhaseEvent.END and m.reason == 'stopped']
+        # Inactive: nothing more goes to the arm after the one hold, and goals are refused
+        # again.
+        spin_for(ros_node, 1.0)
+        plan, hold = the_hold(joints.messages)
         # The hold is where the last plan sent had the joints when it came.
         assert_allclose(hold.points[0].positions, planned_at(plan, stamp(hold)), atol=0.02)
-        assert [m for m in phases.messages if m.kind == PhaseEvent.END and m.reason == 'stopped']
-        # Inactive: nothing more goes to the arm, and goals are refused again.
-        spin_for(ros_node, 1.0)
-        assert len(joints.messages) == plans + 1
         assert not send_goal(ros_node, proc, client, phase='down').accepted
         # Cleanup drops the model.
         assert transition(ros_node, Transition.TRANSITION_CLEANUP)
@@ -291,7 +302,6 @@ def test_a_signal_in_the_middle_of_a_run_holds_the_arm_before_the_server_exits(
         wait_for(ros_node, lambda: joints.messages
                  and (mode == 'trajectory' or setpoints.messages), 10.0, 'the first plan', [proc])
         spin_for(ros_node, 0.15)
-        plans = len(joints.messages)
         assert not any(is_hold(m) for m in joints.messages)
         # As a terminal's Ctrl-C under `ros2 launch` does: the group, then the launcher again.
         proc.signal(sig)
@@ -299,9 +309,7 @@ def test_a_signal_in_the_middle_of_a_run_holds_the_arm_before_the_server_exits(
         code = spin_until_exit(ros_node, proc)
     output = proc.output()
     assert code == 0 and 'Traceback' not in output, output[-3000:]
-    assert len(joints.messages) == plans + 1, [len(m.points) for m in joints.messages]
-    hold, plan = joints.messages[-1], joints.messages[-2]
-    assert is_hold(hold), hold
+    plan, hold = the_hold(joints.messages)
     # Where the last plan sent had the joints when the signal came: the arm stops there.
     assert_allclose(hold.points[0].positions, planned_at(plan, stamp(hold)), atol=0.02)
     if goal:
