@@ -111,7 +111,7 @@ def test_a_frozen_arm_stops_the_run_and_the_server_holds(ros_node, juggling_loop
         # Stopped for the silence, not before it: the server measured more than
         # pose_silence_stop_s, and the test saw the stop that long after the arm's last pose.
         silence = float(re.match(r'safe stop: no ee_pose for ([0-9.]+) s', outcome.message)[1])
-        assert SILENCE_STOP_S < silence < LATEST_STOP_S, outcome.message
+        assert SILENCE_STOP_S <= silence < LATEST_STOP_S, outcome.message     # 3 decimals
         assert seen - _pose_stamp(poses.messages[-1]) >= SILENCE_STOP_S
         # One hold and nothing after it: no plan towards a pose the server has not heard,
         # also not once the arm is back.
