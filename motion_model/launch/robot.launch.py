@@ -1,12 +1,15 @@
 """The robot side: the trajectory server for a real arm, and optionally the tracker driver.
 
-    ros2 launch motion_model robot.launch.py model_file:=model.json \
-        joint_trajectory_topic:=/arm_controller/joint_trajectory \
-        joint_states_topic:=/joint_states ee_pose_topic:=/arm_controller/pose
+    ros2 launch motion_model robot.launch.py model_file:=model.json tip_link:=panda_hand_tcp \
+        base_link:=panda_link0 controller:=panda_arm_controller ee_pose_topic:=/arm/pose
 
-By default (`output_mode:=trajectory`) the server sends each phase whole, and the tail after
-every replan, as trajectory_msgs/JointTrajectory: what a ros2_control JointTrajectoryController
-takes on its `~/joint_trajectory` (the joint space from the URDF in the server's parameters).
+The arm's URDF comes as its robot_state_publisher publishes it, on `/robot_description`
+(`robot_description_file:=` a path or package:// URI instead); the server refuses to configure
+without it. By default (`output_mode:=trajectory`) the server sends each phase whole, and the
+tail after every replan, as trajectory_msgs/JointTrajectory to the ros2_control
+JointTrajectoryController `controller` (on `/<controller>/joint_trajectory`; with
+`use_action:=true` also as goals of `/<controller>/follow_joint_trajectory`), every row and the
+spline the controller plays between the points checked against the URDF's limits first.
 With `output_mode:=stream` it also streams geometry_msgs/PoseStamped setpoints (and the
 TwistStamped velocity feed-forward) for a Cartesian controller. The arm's reported end-effector
 pose drives the phase criteria and the replanning. Every topic is remapped by an argument.
@@ -23,7 +26,7 @@ from launch import LaunchDescription
 from launch.actions import DeclareLaunchArgument, EmitEvent, RegisterEventHandler
 from launch.conditions import IfCondition
 from launch.events import matches_action
-from launch.substitutions import LaunchConfiguration, PathJoinSubstitution
+from launch.substitutions import LaunchConfiguration, PathJoinSubstitution, PythonExpression
 from launch_ros.actions import LifecycleNode, Node
 from launch_ros.event_handlers import OnStateTransition
 from launch_ros.events.lifecycle import ChangeState
@@ -50,6 +53,23 @@ def generate_launch_description():
         DeclareLaunchArgument(
             'model_file', description='Trained task model (JSON, from `motion-model train`).'),
         DeclareLaunchArgument(
+            'robot_description_file', default_value='',
+            description="The arm's URDF (a path or package://<package>/<file>); '': the "
+            '/robot_description topic, as robot_state_publisher publishes it.'),
+        DeclareLaunchArgument(
+            'base_link', default_value='base_link',
+            description='URDF link at the root of the chain (the robot base).'),
+        DeclareLaunchArgument(
+            'tip_link', description='URDF link that follows the plan (the hand or tool).'),
+        DeclareLaunchArgument(
+            'controller', default_value='joint_trajectory_controller',
+            description='The JointTrajectoryController: its ~/joint_trajectory topic and '
+            '~/follow_joint_trajectory action.'),
+        DeclareLaunchArgument(
+            'use_action', default_value='false', choices=['true', 'false'],
+            description='Also send each trajectory as a FollowJointTrajectory goal of the '
+            'controller (needs control_msgs).'),
+        DeclareLaunchArgument(
             'server_params',
             default_value=PathJoinSubstitution([config, 'trajectory_server.yaml']),
             description='Parameter file of trajectory_server.'),
@@ -72,15 +92,26 @@ def generate_launch_description():
             default_value=PathJoinSubstitution([config, 'polhemus_driver.yaml']),
             description='Parameter file of polhemus_driver (with use_tracker).'),
     ]
-    arguments += [DeclareLaunchArgument(f'{name}_topic', default_value=name, description=text)
+    # The controller's own topic by default; every other topic keeps its name.
+    defaults = {'joint_trajectory': PathJoinSubstitution(
+        ['/', LaunchConfiguration('controller'), 'joint_trajectory'])}
+    arguments += [DeclareLaunchArgument(f'{name}_topic', default_value=defaults.get(name, name),
+                                        description=text)
                   for name, text in topics.items()]
+    action = PythonExpression([
+        "'/' + '", LaunchConfiguration('controller'), "' + '/follow_joint_trajectory' if '",
+        LaunchConfiguration('use_action'), "' == 'true' else ''"])
     # namespace='' spelled out: Humble's LifecycleNode requires it.
     server = LifecycleNode(
         package='motion_model', executable='trajectory_server', name='trajectory_server',
         namespace='',
         parameters=[LaunchConfiguration('server_params'),
                     {'model_file': LaunchConfiguration('model_file'),
-                     'output_mode': LaunchConfiguration('output_mode'), 'autostart': False}],
+                     'output_mode': LaunchConfiguration('output_mode'), 'autostart': False,
+                     'robot_description_file': LaunchConfiguration('robot_description_file'),
+                     'base_link': LaunchConfiguration('base_link'),
+                     'tip_link': LaunchConfiguration('tip_link'),
+                     'follow_joint_trajectory_action': action}],
         remappings=[(name, LaunchConfiguration(f'{name}_topic')) for name in topics],
         output='screen')
 

@@ -98,7 +98,11 @@ class TestTheLoopJuggles(unittest.TestCase):
               f'{server.count("planned far outside")} plan(s) far outside the training range')
 
     def test_2_parameters_are_the_yaml(self):
-        given = {'trajectory_server': ('model_file', 'run_on_activate', 'cycles')}  # launch's
+        # The launch file's own, and the robot definition's (config/robots/planar.yaml).
+        arm = ('robot_description_file', 'base_link', 'tip_link')
+        given = {'trajectory_server': ('model_file', 'run_on_activate', 'cycles', *arm),
+                 'arm_sim': (*arm, 'initial_joint_positions'),
+                 'juggling_world': ('task_file',)}
         for name in NODES:
             with self.subTest(node=name):
                 check_parameters(self, self.node, name, given.get(name, ()))

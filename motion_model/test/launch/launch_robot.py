@@ -25,11 +25,15 @@ import pytest
 
 
 # Launched node -> parameters the launch file sets itself (not the YAML's).
-NODES = {'trajectory_server': ('model_file', 'output_mode', 'autostart'),
+NODES = {'trajectory_server': ('model_file', 'output_mode', 'autostart', 'robot_description_file',
+                               'base_link', 'tip_link', 'follow_joint_trajectory_action'),
          'polhemus_driver': ('port', 'autostart')}
+# The arm: the planar arm's URDF as a robot would give its own, its controller by name.
+ARM = {'robot_description_file': 'package://motion_model/urdf/planar_arm.urdf',
+       'base_link': 'base_link', 'tip_link': 'hand', 'controller': 'arm_controller'}
 # Launch argument -> (topic it is remapped to, 'pub' or 'sub': what the server does on it).
+# (joint_trajectory_topic is left to its default: the controller's /arm_controller/...)
 TOPICS = {
-    'joint_trajectory_topic': ('/arm_controller/joint_trajectory', 'pub'),
     'cartesian_trajectory_topic': ('/arm_controller/cartesian_trajectory', 'pub'),
     'joint_states_topic': ('/arm/joint_states', 'sub'),
     'ee_pose_topic': ('/arm_controller/pose', 'sub'),
@@ -51,7 +55,7 @@ def generate_test_description():
         ExecuteProcess(cmd=[POLHEMUS_SIM, '--link', link], name='polhemus_sim',
                        output='screen'),
         include('robot.launch.py', model_file=LaunchConfiguration('model_file'),
-                use_tracker='true', port=link,
+                use_tracker='true', port=link, **ARM,
                 **{argument: topic for argument, (topic, _) in TOPICS.items()}),
         launch_testing.actions.ReadyToTest(),
     ])
@@ -117,6 +121,12 @@ class TestRobotSide(unittest.TestCase):
                 spin_until(self.node, lambda: count(topic) >= 1, 30.0,
                            f'the server on {topic} ({argument})')
                 self.assertEqual(count(default), 0, f'{default} is still used')
+
+    def test_the_plans_go_to_the_named_controller(self):
+        node = self.node.node
+        spin_until(self.node, lambda: node.count_publishers('/arm_controller/joint_trajectory')
+                   >= 1, 30.0, 'the server on /arm_controller/joint_trajectory')
+        self.assertEqual(node.count_publishers('/joint_trajectory'), 0)
 
     def test_parameters_are_the_yaml(self):
         for name, given in NODES.items():

@@ -22,10 +22,11 @@ LAUNCH_DIR = HERE.parents[1] / 'launch'
 LAUNCH_FILES = sorted(p.name for p in LAUNCH_DIR.glob('*.launch.py'))
 # Each launch file's arguments as `--show-args` must list them.
 ARGUMENTS = {
-    'juggling_sim.launch.py': ['model_file', 'autostart', 'cycles', 'world_params',
-                               'arm_params', 'server_params'],
-    'robot.launch.py': ['model_file', 'server_params', 'output_mode', 'activate', 'use_tracker',
-                        'port',
+    'juggling_sim.launch.py': ['model_file', 'robot', 'task_file', 'autostart', 'cycles',
+                               'world_params', 'arm_params', 'server_params'],
+    'robot.launch.py': ['model_file', 'robot_description_file', 'base_link', 'tip_link',
+                        'controller', 'use_action', 'server_params', 'output_mode', 'activate',
+                        'use_tracker', 'port',
                         'tracker_params', 'joint_trajectory_topic', 'cartesian_trajectory_topic',
                         'joint_states_topic', 'setpoint_topic', 'setpoint_velocity_topic',
                         'ee_pose_topic',
@@ -118,5 +119,6 @@ def test_show_args(ros_tools, name, domain_id):
     assert list(blocks) == ARGUMENTS[name], run.stdout
     for argument, (description, default) in blocks.items():
         assert len(' '.join(description)) > 10, f'{name}: {argument} needs a description'
-        # Only the model has no default: `ros2 launch` then refuses to start without it.
-        assert (default is None) == (argument == 'model_file'), run.stdout
+        # Only the model and the arm's tip link have no default: `ros2 launch` then refuses
+        # to start without them.
+        assert (default is None) == (argument in ('model_file', 'tip_link')), run.stdout
