@@ -110,19 +110,40 @@ def wait_for(node: Any, predicate: Callable[[], bool], timeout: float, what: str
     pytest.fail(f'timed out after {timeout:.1f} s waiting for {what}\n{logs}')
 
 
+# Services whose request may be sent twice with the same outcome (queries, and commands that
+# set a state rather than step it): call_service re-sends those. ChangeState is not among them.
+_IDEMPOTENT = frozenset({'GenerateTrajectory', 'LoadModel', 'GetState', 'SetParameters',
+                         'GetParameters'})
+# DDS can lose a service's first response: wait_for_service answers once the request topic is
+# matched, and a server that answers before it has matched the client's response reader drops
+# the answer (ros2/rmw_fastrtps#390, ros2/rmw_cyclonedds#187). Seen in CI on a loaded machine.
+_RESEND_S = 3.0
+
+
 def call_service(node: Any, srv_type: Any, name: str, request: Any, timeout: float = 10.0) -> Any:
-    """Call a service and return its response; fail the test on timeout."""
+    """Call a service and return its response; fail the test on timeout.
+
+    A request of an idempotent service (`_IDEMPOTENT`) unanswered after `_RESEND_S` is sent
+    again, within the same timeout: a server that never answers still fails the test.
+    """
     client = node.create_client(srv_type, name)
     try:
         if not client.wait_for_service(timeout_sec=timeout):
             pytest.fail(f'service {name} not available after {timeout:.1f} s')
-        future = client.call_async(request)
+        resend = srv_type.__name__ in _IDEMPOTENT
+        futures = [client.call_async(request)]
         end = time.monotonic() + timeout
-        while not future.done() and time.monotonic() < end:
+        sent = time.monotonic()
+        while time.monotonic() < end:
+            done = [f for f in futures if f.done()]
+            if done:
+                return done[0].result()
+            if resend and time.monotonic() - sent > _RESEND_S:
+                futures.append(client.call_async(request))
+                sent = time.monotonic()
             spin_once(node)
-        if not future.done():
-            pytest.fail(f'service {name} did not answer within {timeout:.1f} s')
-        return future.result()
+        pytest.fail(f'service {name} did not answer within {timeout:.1f} s'
+                    f' ({len(futures)} requests sent)')
     finally:
         node.destroy_client(client)
 

@@ -69,7 +69,14 @@ def _override(text: str) -> Tuple[str, str, Any]:
     node, dot, name = key.partition('.')
     if not (sep and dot and node and name):
         raise argparse.ArgumentTypeError(f'expected NODE.NAME=VALUE, got {text!r}')
-    return node, name, yaml.safe_load(value)
+    parsed = yaml.safe_load(value)
+    # A ROS parameter array has one type: [15, 7.5] is a double array, not a mixed list
+    # (rclpy and the YAML parameter files refuse those).
+    if (isinstance(parsed, list) and parsed
+            and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in parsed)
+            and any(isinstance(v, float) for v in parsed)):
+        parsed = [float(v) for v in parsed]
+    return node, name, parsed
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

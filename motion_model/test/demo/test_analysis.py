@@ -330,3 +330,15 @@ def test_the_demonstrated_catch_range_is_where_the_catch_phases_end():
     assert demonstrated_catch_range(demos) == (0.33, 0.52)
     with pytest.raises(AnalysisError, match='no catch demonstrations'):
         demonstrated_catch_range([])
+
+
+def test_set_overrides_parse_as_ros_parameters():
+    import argparse
+
+    from motion_model.demo.run import _override
+    assert _override('trajectory_server.acceleration_limits=[15, 7.5, 10]') == (
+        'trajectory_server', 'acceleration_limits', [15.0, 7.5, 10.0])
+    assert _override('arm_sim.rate_hz=250') == ('arm_sim', 'rate_hz', 250)
+    assert _override('juggling_world.names=[a, b]')[2] == ['a', 'b']
+    with pytest.raises(argparse.ArgumentTypeError, match='NODE.NAME=VALUE'):
+        _override('rate_hz=250')
