@@ -257,14 +257,17 @@ class PhaseModel:
     n_samples : int
         Number M of points of the tau grid the demonstrations are resampled onto (default 200).
     ridge : float or str
-        0.0 (default): the paper's pseudo-inverse; a float > 0: one ridge strength for every
-        coefficient, on the standardised conditions (intercept unpenalised); ``'auto'``
-        (empirical Bayes) or another of :data:`regression.RIDGE_METHODS`: a strength chosen
-        from the training data on a grid from 0 to infinity (the coefficients' training
-        means), one for all sine coefficients of the phase (or of each variable, see
-        ``ridge_groups``) and one for each straight-line coefficient ``P[0]``, ``P[1]`` of each
-        variable (see :func:`regression.fit_regression`).  The exact ``start.`` / ``end.``
-        rows do not depend on it.
+        0.0 (default): the paper's pseudo-inverse, which needs q + 1 demonstrations with
+        conditions of full rank; a float > 0: one ridge strength for every coefficient, on the
+        standardised conditions (intercept unpenalised); ``'auto'`` (empirical Bayes) or
+        another of :data:`regression.RIDGE_METHODS`: a strength chosen from the training data
+        on a grid from 0 to infinity (the coefficients' training means), one for all sine
+        coefficients of the phase (or of each variable, see ``ridge_groups``) and one for each
+        straight-line coefficient ``P[0]``, ``P[1]`` of each variable (see
+        :func:`regression.fit_regression`).  The exact ``start.`` / ``end.`` rows do not
+        depend on it.  Any setting but 0 shrinks toward the mean demonstration shifted to the
+        new conditions, and fits from any number of demonstrations: from one, the model is
+        that demonstration, shifted.
     variable_names : sequence of str, optional
         Names of the d variables (default ``'y0'``, ``'y1'``, ...).
     condition_names : sequence of str, optional
@@ -330,6 +333,10 @@ class PhaseModel:
         #: The strength of each coefficient of each variable, shape (N + 2, d), ``inf`` where
         #: the coefficient is its training mean; None before fit.
         self.ridge_strengths: Optional[FloatArray] = None
+        #: How many leading principal directions of the standardised training conditions the
+        #: regression uses (:attr:`regression.RegressionFit.directions`); None before fit, or
+        #: all of them (a model file from before format 4).
+        self.regression_directions: Optional[int] = None
         #: Duration regression, shape (q + 1,) [s], or None.
         self.duration_coefficients: Optional[FloatArray] = None
         #: A factor R of the covariance of the coefficients about the regression,
@@ -419,8 +426,8 @@ class PhaseModel:
             On an unusable demonstration (NaN/inf, < 3 samples, non-increasing time stamps,
             a number of variables that differs from the others or from ``variable_names``).
         ConditionError
-            On unusable conditions (wrong shape, NaN/inf, fewer than q + 1 demonstrations, a
-            constant or linearly dependent condition).
+            On unusable conditions (wrong shape, NaN/inf; with ``ridge=0``, fewer than q + 1
+            demonstrations, a constant or linearly dependent condition).
         """
         demos = list(demos)
         if not demos:
@@ -448,7 +455,11 @@ class PhaseModel:
             condition_names = (self._condition_names if self._condition_names is not None
                                else tuple(f'q{k}' for k in range(q_arr.shape[1])))
             q_mat = q_arr
-        q_mat = check_conditions(q_mat, condition_names, self.name, n_expected=n_demos)
+        # The plain regression needs [Q; 1] of full rank; a ridge's prior stands in for what
+        # the demonstrations do not determine.
+        setting = resolve_ridge(self.ridge)
+        q_mat = check_conditions(q_mat, condition_names, self.name, n_expected=n_demos,
+                                 full_rank=not isinstance(setting, str) and setting == 0.0)
         # Every variable of every demonstration as a row of a (d n, M) array, variable major
         # (a view: resample_all's positions are a transposed view of this layout).
         series = positions.transpose(2, 0, 1).reshape(d * n_demos, self.n_samples)
@@ -482,6 +493,7 @@ class PhaseModel:
         self._cmap = CoefficientMap(regression, starts, ends)
         self.ridge_strength = fit.ridge
         self.ridge_strengths = fit.strengths.reshape(n + 2, d)
+        self.regression_directions = fit.directions
         self.duration_coefficients = duration_coefficients
         self.residual_factor = fit.residual_factor
         self._predictive = None
@@ -496,7 +508,8 @@ class PhaseModel:
                         duration_coefficients: Optional[ArrayLike] = None,
                         name: str = 'phase',
                         ridge_strengths: Optional[ArrayLike] = None,
-                        residual_factor: Optional[ArrayLike] = None) -> 'PhaseModel':
+                        residual_factor: Optional[ArrayLike] = None,
+                        regression_directions: Optional[int] = None) -> 'PhaseModel':
         """Rebuild a fitted model from its parts (used when loading a model file).
 
         Parameters
@@ -525,6 +538,9 @@ class PhaseModel:
         residual_factor : array_like, shape (m, (N + 2) d), optional
             :attr:`residual_factor` (default: computed from the training coefficients when the
             summary has them, else None and :meth:`predict` is unavailable).
+        regression_directions : int, optional
+            :attr:`regression_directions` (default all the directions of the conditions, as
+            every fit used before format 4).
 
         Returns
         -------
@@ -553,6 +569,8 @@ class PhaseModel:
                                  f'{model.ridge_strengths.shape}')
         model.duration_coefficients = (None if duration_coefficients is None
                                        else np.asarray(duration_coefficients, dtype=float))
+        model.regression_directions = (None if regression_directions is None
+                                       else int(regression_directions))
         k = shape[0] * shape[1]
         if residual_factor is not None:
             factor = np.array(residual_factor, dtype=float)
@@ -564,7 +582,8 @@ class PhaseModel:
             # An older file: the residuals follow from the stored coefficients and F.
             model.residual_factor = regression_residual_factor(
                 training.coefficients.reshape(training.n, k), training.conditions,
-                f.reshape(k, -1), model.ridge_strengths.reshape(-1))
+                f.reshape(k, -1), model.ridge_strengths.reshape(-1),
+                model.regression_directions)
         model._training = training
         return model
 
@@ -719,7 +738,7 @@ class PhaseModel:
                     'before format 3 without training coefficients): fit or train it again')
             self._predictive = Predictive(self.training.conditions,
                                           np.asarray(self.ridge_strengths).reshape(-1),
-                                          self.residual_factor)
+                                          self.residual_factor, self.regression_directions)
         return self._predictive
 
     def _exact_flat(self) -> tuple[NDArray[np.intp], NDArray[np.intp]]:
@@ -753,7 +772,7 @@ class PhaseModel:
         ------
         NotFittedError
             Without a residual covariance, or when the fit left no residual degrees of freedom
-            for a coefficient that is not exact (n = q + 1 at ridge 0).
+            for a coefficient that is not exact (n = q + 1 at ridge 0, or one demonstration).
         """
         q = self._conditions(conditions)
         cov = self._predictive_distribution().covariance(q)
@@ -770,8 +789,13 @@ class PhaseModel:
         cov[:, zero_rows] = 0.0
         cov = jac @ cov @ jac.T
         if not np.isfinite(cov).all():
+            n = self.training.n
+            if n == 1:
+                raise NotFittedError(
+                    f"phase '{self.name}': one demonstration says nothing about how much "
+                    'demonstrations vary: no predictive distribution (fit from 2 or more)')
             raise NotFittedError(
-                f"phase '{self.name}': {self.training.n} demonstrations for "
+                f"phase '{self.name}': {n} demonstrations for "
                 f'{len(self.condition_names)} conditions leave no residual to estimate the '
                 'variance of the coefficients from')
         predictive = self._predictive_distribution()

@@ -337,3 +337,121 @@ def test_generate_input_errors(fitted):
             fitted.generate([0.0, 1.0, 0.4, 0.5], duration=bad)
     with pytest.raises(InputError, match='coefficients must have shape'):
         fitted.generate([0.0, 1.0, 0.4, 0.5], duration=1.0, coefficients=np.zeros((3, 2)))
+
+
+# -- few demonstrations ---------------------------------------------------------------------
+
+def test_one_demonstration_with_auto_is_that_demonstration_shifted_to_new_conditions():
+    demos, q, durations = linear_demos(n=1, seed=3)
+    model = PhaseModel(n_harmonics=4, ridge='auto', variable_names=('x', 'z'),
+                       condition_names=NAMES).fit(demos, q)
+    new = np.array([0.2, 0.8, 0.9, 0.3])
+    p = model.coefficients(new)
+    assert_array_equal(p[0], new[:2])
+    assert_array_equal(p[1], new[2:] - new[:2])
+    # The shape is the demonstration's own: its sine coefficients, untouched.
+    assert_allclose(p[2:], true_coefficients(q[0])[2:], atol=1e-12)
+    # As curves: the demonstration plus the straight line from its start and end to the new.
+    tau = tau_grid(50)
+    got = model.generate(new, durations[0], times=tau * durations[0]).positions
+    own = evaluate(true_coefficients(q[0]), tau, durations[0])[0]
+    shifted = own + np.outer(1.0 - tau, new[:2] - q[0, :2]) + np.outer(tau, new[2:] - q[0, 2:])
+    assert_allclose(got, shifted, atol=1e-12)
+    assert model.duration_for(new) == pytest.approx(durations[0])
+    # One demonstration says nothing about the spread: no band, and a message that says so.
+    with pytest.raises(NotFittedError, match='one demonstration says nothing'):
+        model.predict(new)
+
+
+def test_one_demonstration_without_boundary_conditions_is_the_demonstration():
+    demos, q, _ = linear_demos(n=1, seed=4)
+    model = PhaseModel(n_harmonics=4, ridge='auto').fit(demos, q)
+    assert model.condition_names == ('q0', 'q1', 'q2', 'q3')
+    assert_allclose(model.coefficients(q[0] + 0.3), true_coefficients(q[0]), atol=1e-12)
+
+
+@pytest.mark.parametrize('n', [2, 3, 4])
+def test_fewer_demonstrations_than_conditions_plus_one_fit_with_auto(n):
+    demos, q, durations = linear_demos(n=n, seed=5)
+    model = PhaseModel(n_harmonics=4, ridge='auto', variable_names=('x', 'z'),
+                       condition_names=NAMES,
+                       duration_regression=True).fit(demos, q)
+    assert model.regression_directions == max(0, n - 2)
+    rng = np.random.default_rng(6)
+    for new in q.mean(axis=0) + 0.1 * rng.normal(size=(5, 4)):
+        traj = model.generate(new, 0.7, with_std=True)
+        assert np.isfinite(traj.positions).all() and np.isfinite(traj.positions_std).all()
+        assert_allclose(traj.positions[0], new[:2], atol=1e-12)
+        assert_allclose(traj.positions[-1], new[2:], atol=1e-12)
+        assert np.isfinite(model.duration_for(new))
+        prediction = model.predict(new)
+        assert np.all(prediction.dof[2:] > 0.5)
+        assert np.all(np.diag(prediction.covariance) >= 0.0)
+    # The shape moves with the conditions no further than the demonstrations do: a shrunk
+    # regression, not an interpolating one.
+    span = np.ptp(model.training.coefficients[:, 2:], axis=0)
+    far = model.coefficients(q.mean(axis=0) + 0.1)[2:]
+    mean = model.training.coefficients[:, 2:].mean(axis=0)
+    assert np.all(np.abs(far - mean) <= 2.0 * span + 1e-12)
+
+
+def test_conditions_an_exact_linear_law_determines_are_learned_from_q_plus_one():
+    # Noise-free: the coefficients are exactly linear in the conditions, so from q + 1 = 5
+    # demonstrations the fit must beat the shifted mean on new conditions.
+    demos, q, _ = linear_demos(n=5, seed=7)
+    model = PhaseModel(n_harmonics=4, ridge='auto', variable_names=('x', 'z'),
+                       condition_names=NAMES).fit(demos, q)
+    assert model.regression_directions == 3
+    rng = np.random.default_rng(8)
+    mean = model.training.coefficients.mean(axis=0)[2:]
+    ours = base = 0.0
+    for new in q.mean(axis=0) + 0.1 * rng.normal(size=(20, 4)):
+        truth = true_coefficients(new)[2:]
+        ours += float(np.sum((model.coefficients(new)[2:] - truth) ** 2))
+        base += float(np.sum((mean - truth) ** 2))
+    assert ours < 0.5 * base
+
+
+@pytest.mark.parametrize('degenerate', ['constant', 'dependent'])
+def test_rank_deficient_conditions_fit_with_auto(degenerate):
+    demos, q, _ = linear_demos(n=12, seed=9)
+    if degenerate == 'constant':
+        q[:, 1] = 1.0
+    else:
+        q[:, 3] = q[:, 0] + q[:, 2] - q[:, 1]
+    model = PhaseModel(n_harmonics=4, ridge='auto', variable_names=('x', 'z'),
+                       condition_names=NAMES).fit(demos, q)
+    assert model.regression_directions == 3
+    new = q.mean(axis=0) + np.array([0.05, 0.1, -0.05, 0.02])
+    traj = model.generate(new, 0.7, with_std=True)
+    assert np.isfinite(traj.positions).all() and np.isfinite(traj.positions_std).all()
+    assert_allclose(traj.positions[-1], new[2:], atol=1e-12)
+    if degenerate == 'constant':
+        # No slope on what never varied (the prior's mean), and the prior's variance along it:
+        # the band widens as the new condition leaves the one value seen.
+        assert_array_equal(model.regression[2:, :, 1], 0.0)
+        at = q.mean(axis=0)
+        off = at + np.array([0.0, 0.2, 0.0, 0.0])
+        assert np.all(np.diag(model.predict(off).covariance)[4:]
+                      > np.diag(model.predict(at).covariance)[4:])
+
+
+@pytest.mark.parametrize('mutate, match', [
+    (lambda q: q[:4], "phase 'catch': 4 demonstrations, need at least 5 (conditions + 1)"),
+    (lambda q: q[:1], "phase 'catch': 1 demonstrations, need at least 5 (conditions + 1)"),
+    (lambda q: np.column_stack([q[:, :3], np.full(len(q), 0.5)]),
+     "phase 'catch': condition 'end.z' is constant across demonstrations (= 0.5)"),
+    (lambda q: np.column_stack([q[:, :3], q[:, 0] - q[:, 2]]),
+     "phase 'catch': condition 'start.x' is a linear combination of the other conditions "
+     'across the 12 demonstrations; [Q; 1] has rank 4, need 5'),
+])
+def test_ridge_zero_still_refuses_what_auto_fits(mutate, match):
+    demos, q, _ = linear_demos(n=12, seed=10)
+    q = mutate(q)
+    demos = demos[:len(q)]
+    with pytest.raises(ConditionError) as info:
+        PhaseModel(name='catch', ridge=0.0, condition_names=NAMES).fit(demos, q)
+    assert str(info.value) == match
+    model = PhaseModel(name='catch', ridge='auto', variable_names=('x', 'z'),
+                       condition_names=NAMES).fit(demos, q)
+    assert np.isfinite(model.coefficients(q[0])).all()

@@ -199,3 +199,100 @@ def test_no_conditions_regresses_the_mean():
     fit = fit_regression(p, np.zeros((7, 0)))
     assert fit.regression.shape == (3, 1)
     assert_allclose(fit.regression[:, 0], p.mean(axis=0), atol=1e-14)
+
+
+# -- few demonstrations and degenerate conditions (a ridge > 0) --------------------------------
+
+def test_degenerate_conditions_are_refused_for_ridge_zero_and_accepted_otherwise():
+    names = ('start.x', 'start.z', 'end.x', 'end.z')
+    q = np.random.default_rng(1).normal(size=(3, 4))
+    assert_array_equal(check_conditions(q, names, 'catch', full_rank=False), q)
+    q[:, 2] = 0.5
+    assert_array_equal(check_conditions(q, names, 'catch', full_rank=False), q)
+    with pytest.raises(ConditionError, match="phase 'catch': no demonstrations"):
+        check_conditions(np.zeros((0, 4)), names, 'catch', full_rank=False)
+    q[1, 1] = np.nan
+    with pytest.raises(ConditionError, match="'start.z' of demonstration 1 is NaN"):
+        check_conditions(q, names, 'catch', full_rank=False)
+
+
+def test_directions_a_chosen_strength_is_fitted_with():
+    from motion_model.core.regression import chosen_directions, condition_directions
+    assert [chosen_directions(n, 4) for n in (1, 2, 3, 4, 5, 6, 9)] == [0, 0, 1, 2, 3, 4, 4]
+    q = np.random.default_rng(2).normal(size=(10, 3))
+    q[:, 1] = 7.0
+    dirs = condition_directions(q)
+    assert dirs.rank == 2 and dirs.used == 2
+    # The constant condition: exact zeros in the directions, scaled like the others.
+    assert_array_equal(dirs.vt[:, 1], 0.0)
+    assert dirs.scale[1] == pytest.approx(np.sqrt(np.mean(q[:, [0, 2]].std(axis=0) ** 2)))
+    assert condition_directions(q, 1).used == 1
+    assert condition_directions(q[:1]).rank == 0
+
+
+def test_one_demonstration_is_its_own_mean_at_any_strength():
+    p = np.random.default_rng(3).normal(size=(1, 5))
+    q = np.array([[0.3, -0.2]])
+    for ridge in ('auto', 'loo', 'gcv', 'evidence-pooled', 0.5):
+        fit = fit_regression(p, q, ridge)
+        assert_array_equal(fit.regression[:, :2], 0.0)
+        assert_array_equal(fit.regression[:, 2], p[0])
+        assert fit.directions == 0
+    assert np.all(np.isinf(fit_regression(p, q, 'auto').strengths))
+
+
+@pytest.mark.parametrize('degenerate', ['constant', 'dependent', 'few'])
+def test_a_fixed_ridge_on_degenerate_conditions_is_the_bayesian_posterior(degenerate):
+    # Slopes and predictive factor against the normal equations of the ridge on the
+    # standardised conditions, (Z^T Z + lambda I)^-1, which the prior keeps invertible.
+    from motion_model.core.regression import condition_directions, Predictive
+    rng = np.random.default_rng(4)
+    q = rng.normal(size=(8, 3)) + 1.0
+    if degenerate == 'constant':
+        q[:, 0] = 2.0
+    elif degenerate == 'dependent':
+        q[:, 2] = q[:, 0] - 2.0 * q[:, 1]
+    else:
+        q = q[:3]
+    n = q.shape[0]
+    p = rng.normal(size=(n, 4))
+    lam = 0.7
+    fit = fit_regression(p, q, lam)
+    dirs = condition_directions(q)
+    z = (q - dirs.mean) / dirs.scale
+    gram = z.T @ z + lam * np.eye(3)
+    slopes = np.linalg.solve(gram, z.T @ (p - p.mean(axis=0))) / dirs.scale[:, None]
+    assert_allclose(fit.regression[:, :3], slopes.T, atol=1e-12)
+    assert_allclose(fit.regression[:, 3], p.mean(axis=0) - dirs.mean @ slopes, atol=1e-12)
+    new = q.mean(axis=0) + np.array([0.4, -0.3, 0.2])
+    w = (new - dirs.mean) / dirs.scale
+    predictive = Predictive(q, fit.strengths, fit.residual_factor, fit.directions)
+    assert_allclose(predictive.factors(new), 1.0 + 1.0 / n + w @ np.linalg.solve(gram, w),
+                    rtol=1e-12)
+    assert np.all(predictive.dof > 0.0)
+
+
+def test_the_sub_model_is_the_ridge_on_the_leading_directions():
+    # n = q + 1: a chosen strength uses the n - 2 leading directions, whose predictive factor
+    # is the ridge's on the design projected onto them (the prior alone elsewhere).
+    from motion_model.core.regression import condition_directions, Predictive
+    rng = np.random.default_rng(5)
+    q = rng.normal(size=(4, 3))
+    p = q @ rng.normal(size=(3, 6)) + 0.3 * rng.normal(size=(4, 6))
+    fit = fit_regression(p, q, 'evidence-pooled')
+    assert fit.directions == 2
+    lam = float(fit.strengths[0])
+    assert np.isfinite(lam) and np.all(fit.strengths == lam)
+    dirs = condition_directions(q)
+    z = (q - dirs.mean) / dirs.scale
+    v = dirs.vt[:2].T
+    projected = z @ v @ v.T
+    gram = projected.T @ projected + lam * np.eye(3)
+    slopes = np.linalg.solve(gram, projected.T @ (p - p.mean(axis=0))) / dirs.scale[:, None]
+    assert_allclose(fit.regression[:, :3], slopes.T, atol=1e-10)
+    new = np.array([0.5, 1.5, -1.0])
+    w = (new - dirs.mean) / dirs.scale
+    predictive = Predictive(q, fit.strengths, fit.residual_factor, fit.directions)
+    assert_allclose(predictive.factors(new), 1.0 + 1.0 / 4 + w @ np.linalg.solve(gram, w),
+                    rtol=1e-10)
+    assert_allclose(predictive.dof, 3.0 - (dirs.s[:2] ** 2 / (dirs.s[:2] ** 2 + lam)).sum())
