@@ -25,6 +25,12 @@ exactly from the training coefficients, so it is written only when asked
 neither has no predictive distribution.  A version 1 or 2 file loads with the factor computed
 from its training coefficients when it has them, and its ridge setting ``'auto'`` (then the
 per-coefficient leave-one-out choice) reads as ``'loo-coefficient'``.
+
+Version 4 adds, per phase, ``regression_directions``: how many leading principal directions of
+the standardised training conditions the regression uses (``PhaseModel.regression_directions``;
+fewer than their rank when a ridge strength was chosen from n <= q + 1 demonstrations), which
+the predictive distribution needs.  Null, and every file of an earlier version, means all of
+them, as every fit before version 4 used.
 """
 
 import base64
@@ -50,10 +56,10 @@ PathLike = Union[str, 'os.PathLike[str]']
 
 #: The ``format`` field of a model file.
 FORMAT_NAME = 'motion_model.task_model'
-#: The version of the file format this code writes (it reads this one, 2 and 1).
-FORMAT_VERSION = 3
+#: The version of the file format this code writes (it reads this one, 3, 2 and 1).
+FORMAT_VERSION = 4
 #: The versions this code reads.
-READABLE_VERSIONS = (1, 2, 3)
+READABLE_VERSIONS = (1, 2, 3, 4)
 #: The dtype of a packed array: little-endian IEEE 754 double.
 PACKED_DTYPE = '<f8'
 
@@ -308,7 +314,8 @@ class TaskModel:
 _PHASE_KEYS_V1 = ('name', 'variable_names', 'condition_names', 'n_harmonics', 'n_samples',
                   'ridge', 'ridge_strength', 'regression', 'duration_regression', 'training')
 _PHASE_KEYS_V2 = _PHASE_KEYS_V1 + ('ridge_strengths',)
-_PHASE_KEYS = _PHASE_KEYS_V2 + ('residual_factor',)
+_PHASE_KEYS_V3 = _PHASE_KEYS_V2 + ('residual_factor',)
+_PHASE_KEYS = _PHASE_KEYS_V3 + ('regression_directions',)
 _TRAINING_KEYS = ('n', 'conditions', 'durations', 'coefficients', 'conditions_mean',
                   'conditions_std', 'conditions_min', 'conditions_max', 'conditions_cov',
                   'durations_min', 'durations_mean', 'durations_max')
@@ -352,6 +359,7 @@ def _phase_to_dict(model: PhaseModel, include_training: bool,
         'residual_factor': (_pack(model.residual_factor) if include_uncertainty
                             and model.residual_factor is not None else None),
         'duration_regression': _list(model.duration_coefficients),
+        'regression_directions': model.regression_directions,
         'training': {
             'n': n,
             'conditions': _list(tr.conditions),
@@ -373,7 +381,7 @@ def _phase_to_dict(model: PhaseModel, include_training: bool,
 
 
 def _phase_from_dict(item: Any, where: str, version: int = FORMAT_VERSION) -> PhaseModel:
-    ph = _obj(item, where, _PHASE_KEYS if version >= 3 else
+    ph = _obj(item, where, _PHASE_KEYS if version >= 4 else _PHASE_KEYS_V3 if version == 3 else
               _PHASE_KEYS_V2 if version == 2 else _PHASE_KEYS_V1)
     name = _str(ph['name'], f'{where}.name')
     where = f"{where} (phase '{name}')"
@@ -428,12 +436,19 @@ def _phase_from_dict(item: Any, where: str, version: int = FORMAT_VERSION) -> Ph
     if version >= 3 and ph['residual_factor'] is not None:
         k = (n_h + 2) * d
         factor = _unpack(ph['residual_factor'], (min(n, k), k), f'{where}.residual_factor')
+    directions = None
+    if version >= 4 and ph['regression_directions'] is not None:
+        directions = _int(ph['regression_directions'], f'{where}.regression_directions', 0)
+        if directions > q:
+            raise ModelFileError(f'{where}.regression_directions must be at most the {q} '
+                                 f'conditions, got {directions}')
     summary = TrainingSummary(n, q_mat, durations, coeffs)
     try:
         return PhaseModel.from_regression(f, variables, conditions, summary, n_samples=m,
                                           ridge=ridge, ridge_strength=strength,
                                           duration_coefficients=dur, name=name,
-                                          ridge_strengths=strengths, residual_factor=factor)
+                                          ridge_strengths=strengths, residual_factor=factor,
+                                          regression_directions=directions)
     except InputError as exc:
         raise ModelFileError(f'{where}: {exc}') from None
 

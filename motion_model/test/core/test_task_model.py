@@ -154,7 +154,7 @@ def phases_not_list(doc):
 
 
 @pytest.mark.parametrize('change, match', [
-    (set_version, 'format_version 4 is not supported.*reads format_version 1 and 2 and 3'),
+    (set_version, 'format_version 5 is not supported.*reads format_version 1 and 2 and 3 and 4'),
     (set_format, "format is 'something.else'"),
     (drop_row, r"phase 'toss'\)\.regression: expected an array of shape \(8, 2, 5\)"),
     (ragged, r"phase 'down'\)\.regression: expected an array of shape"),
@@ -315,6 +315,7 @@ def test_version_1_files_still_load(saved, tmp_path):
         for phase, name in zip(doc['phases'], model):
             del phase['ridge_strengths']
             del phase['residual_factor']
+            del phase['regression_directions']
             phase['ridge_strength'] = 0.25
             phase['training']['coefficients'] = model[name].training.coefficients.tolist()
     loaded = TaskModel.load(edit(path, tmp_path, to_version_1))

@@ -284,12 +284,13 @@ def test_model_files_carry_the_predictive_distribution(model, tmp_path):
 
 
 def test_version_2_files_still_load_with_their_uncertainty(model, tmp_path):
-    path = tmp_path / 'v3.json'
+    path = tmp_path / 'v4.json'
     TaskModel([model]).save(path, include_training=True)
     doc = json.loads(path.read_text())
     doc['format_version'] = 2
     for phase in doc['phases']:
         del phase['residual_factor']
+        del phase['regression_directions']
         phase['ridge'] = 'auto' if isinstance(phase['ridge'], str) else phase['ridge']
     old = tmp_path / 'v2.json'
     old.write_text(json.dumps(doc))
@@ -317,3 +318,83 @@ def test_uniform_times_of_any_duration_reuse_the_canonical_grid():
     bad = np.linspace(0.0, 2.0, 200)
     bad[7] = np.nan
     assert _uniform_samples(bad, 2.0) is None
+
+
+# -- few demonstrations ---------------------------------------------------------------------
+
+FEW_NAMES = ('start.x', 'start.z', 'end.x', 'end.z')
+
+
+def few_demo(start, end, rng, slope, tau):
+    """Make a demonstration whose bump depends on the start by ``slope`` [-], with noise."""
+    bump = 1.0 + slope * start[0] + 0.2 * rng.normal()
+    wiggle = 0.1 * rng.normal()
+    y = (np.outer(1 - tau, start) + np.outer(tau, end)
+         + np.outer(np.sin(np.pi * tau), [bump, 0.5 * bump])
+         + np.outer(np.sin(2 * np.pi * tau), [wiggle, -wiggle]))
+    return tau, y
+
+
+@pytest.mark.parametrize('slope', [0.0, 0.5])
+@pytest.mark.parametrize('k', [2, 3, 5])
+def test_the_band_covers_new_demonstrations_from_few(k, slope):
+    # Monte Carlo over training sets of k demonstrations (q + 1 = 5 or fewer: the sub-model,
+    # or none) and a new one at new conditions: its samples lie inside the 95% band about
+    # 95% of the time, neither overconfident nor uselessly wide.
+    rng = np.random.default_rng(20 + k)
+    tau = np.linspace(0.0, 1.0, 40)
+    inside = counted = 0
+    for _ in range(120):
+        starts = rng.normal(size=(k + 1, 2))
+        ends = rng.normal(size=(k + 1, 2)) + 3.0
+        demos = [few_demo(starts[i], ends[i], rng, slope, tau) for i in range(k + 1)]
+        q = np.hstack([starts, ends])
+        model = PhaseModel(n_harmonics=4, ridge='auto', variable_names=('x', 'z'),
+                           condition_names=FEW_NAMES).fit(demos[:k], q[:k])
+        prediction = model.predict(q[k])
+        std = model.positions_std(prediction.covariance, tau)[1:-1]
+        half = band_factor(0.95, float(prediction.dof[2:].min())) * std
+        mean = model.generate(q[k], 1.0, times=tau).positions[1:-1]
+        inside += int(np.sum(np.abs(demos[k][1][1:-1] - mean) <= half))
+        counted += std.size
+    assert 0.92 <= inside / counted <= 0.99
+
+
+def test_model_files_keep_the_directions_of_a_few_demonstration_fit(tmp_path):
+    rng = np.random.default_rng(30)
+    tau = np.linspace(0.0, 1.0, 40)
+    starts, ends = rng.normal(size=(4, 2)), rng.normal(size=(4, 2)) + 3.0
+    demos = [few_demo(starts[i], ends[i], rng, 0.5, tau) for i in range(4)]
+    model = PhaseModel(n_harmonics=4, ridge='auto', variable_names=('x', 'z'),
+                       condition_names=FEW_NAMES).fit(demos, np.hstack([starts, ends]))
+    assert model.regression_directions == 2
+    path = tmp_path / 'few.json'
+    TaskModel([model]).save(path, include_training=True)
+    assert json.loads(path.read_text())['phases'][0]['regression_directions'] == 2
+    loaded = TaskModel.load(path)[model.name]
+    assert loaded.regression_directions == 2
+    new = np.array([0.1, -0.2, 3.1, 2.8])
+    assert_array_equal(loaded.predict(new).covariance, model.predict(new).covariance)
+    assert_array_equal(loaded.predict(new).dof, model.predict(new).dof)
+
+
+def test_version_3_files_load_with_every_direction(model, tmp_path):
+    path = tmp_path / 'v4.json'
+    TaskModel([model]).save(path, include_training=True)
+    doc = json.loads(path.read_text())
+    doc['format_version'] = 3
+    for phase in doc['phases']:
+        del phase['regression_directions']
+    old = tmp_path / 'v3.json'
+    old.write_text(json.dumps(doc))
+    loaded = TaskModel.load(old)[model.name]
+    assert loaded.regression_directions is None
+    q = model.training.conditions[4] + 0.05
+    assert_array_equal(loaded.predict(q).covariance, model.predict(q).covariance)
+    doc['format_version'] = 4
+    for phase in doc['phases']:
+        phase['regression_directions'] = 5
+    bad = tmp_path / 'bad.json'
+    bad.write_text(json.dumps(doc))
+    with pytest.raises(Exception, match='regression_directions must be at most the 4'):
+        TaskModel.load(bad)
