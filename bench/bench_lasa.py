@@ -44,6 +44,7 @@ t_{0.975, dof} std`` with the residual degrees of freedom of the sine coefficien
 
 import contextlib
 import io
+import itertools
 import pathlib
 import sys
 import time
@@ -51,9 +52,11 @@ from typing import Callable, Optional
 
 from benchlib import Row
 from motion_model.core.basis import decode, encode, evaluate, resample, tau_grid
+from motion_model.core.errors import ConditionError, NotFittedError
 from motion_model.core.phase_model import band_factor, PhaseModel
 from motion_model.core.regression import fit_regression
 import numpy as np
+from scipy.stats import wilcoxon
 
 SHAPES = ('Angle', 'CShape', 'GShape', 'JShape', 'Khamesh', 'Leaf_1', 'Sharpc', 'Snake',
           'Trapezoid', 'Worm')
@@ -235,6 +238,25 @@ TIMED = ('baseline (shifted mean)', 'ridge=0 (paper)', AUTO) + PEERS
 AUTO_TIMES = "ridge='auto', generate(times=linspace)"
 
 
+def band_inside(model: PhaseModel, start: np.ndarray, curve: np.ndarray, duration: float,
+                level: float = 0.95) -> tuple[int, int]:
+    """Count the samples of a held-out curve inside a fitted model's predictive band.
+
+    The band is ``mean +- t_{(1 + level) / 2, dof} std`` with the residual degrees of freedom
+    of the sine coefficients; the exact end points are left out.
+    """
+    pred = model.predict(start)
+    cov = pred.covariance.copy()
+    # P[1] = end - start is exact here (the common end), as P[0] is.
+    d = len(VARIABLES)
+    cov[d:2 * d] = 0.0
+    cov[:, d:2 * d] = 0.0
+    std = model.positions_std(cov, TAU)[1:-1]
+    z = band_factor(level, float(pred.dof[2:].min()))
+    mean = evaluate(_exact_end(pred.mean), TAU, duration)[0][1:-1]
+    return int(np.sum(np.abs(curve[1:-1] - mean) <= z * std)), std.size
+
+
 def coverage(demos: list[tuple[np.ndarray, np.ndarray]], starts: np.ndarray,
              curves: np.ndarray, durations: np.ndarray,
              level: float = 0.95) -> tuple[int, int]:
@@ -243,17 +265,9 @@ def coverage(demos: list[tuple[np.ndarray, np.ndarray]], starts: np.ndarray,
     for i in range(len(demos)):
         keep = [j for j in range(len(demos)) if j != i]
         model = _model('auto').fit([demos[j] for j in keep], starts[keep])
-        pred = model.predict(starts[i])
-        cov = pred.covariance.copy()
-        # P[1] = end - start is exact here (the common end), as P[0] is.
-        d = len(VARIABLES)
-        cov[d:2 * d] = 0.0
-        cov[:, d:2 * d] = 0.0
-        std = model.positions_std(cov, TAU)[1:-1]
-        z = band_factor(level, float(pred.dof[2:].min()))
-        mean = evaluate(_exact_end(pred.mean), TAU, durations[i])[0][1:-1]
-        inside += int(np.sum(np.abs(curves[i, 1:-1] - mean) <= z * std))
-        counted += std.size
+        got = band_inside(model, starts[i], curves[i], float(durations[i]), level)
+        inside += got[0]
+        counted += got[1]
     return inside, counted
 
 
@@ -315,6 +329,158 @@ def _time_generation(name: str, train: list[tuple[np.ndarray, np.ndarray]],
             timed.add(label, 'generate', time.perf_counter() - start)
 
 
+#: Training demonstrations per shape in the few-demonstration rows: every subset of that many of
+#: the 7 is fitted and predicts each of the others.
+FEW_K = (1, 2, 3, 5)
+FEW_GROUP = 'lasa few demos'
+FEW_BAND_GROUP = 'lasa few demos band'
+FEW_PEERS = ('ProMP 10 w/dim + 1 mm^2 cov ridge', 'DMP 10 w/dim')
+PAPER = 'ridge=0 (paper)'
+BASELINE = 'baseline (shifted mean)'
+
+
+def few_fitters() -> dict[str, Fitter]:
+    """Return the methods of the few-demonstration rows (ridge='auto' is fitted apart)."""
+    every = methods()
+    return {name: every[name] for name in (BASELINE, PAPER) + FEW_PEERS}
+
+
+def few_demos_shape(shape: str, fitters: dict[str, Fitter],
+                    sizes: tuple[int, ...] = FEW_K) -> dict[int, dict[str, object]]:
+    """Fit every method on every subset of k of a shape's demonstrations, for each k.
+
+    Returns, per k: ``errors`` (method -> mean point error [mm] of each held-out curve of each
+    subset), ``refused`` (method -> subsets it refused), ``subsets``, and ridge='auto''s band:
+    ``inside`` / ``counted`` held-out samples, ``no_band`` (subsets without a band: one
+    demonstration has no residual to measure the variability with).
+    """
+    demos = load(shape)
+    starts = np.array([y[0] for _, y in demos])
+    grids = [resample(t, y, N_SAMPLES) for t, y in demos]
+    curves = np.array([g.positions for g in grids])
+    durations = np.array([g.duration for g in grids])
+    out: dict[int, dict[str, object]] = {}
+    for k in sizes:
+        errors: dict[str, list[float]] = {name: [] for name in (AUTO, *fitters)}
+        refused = dict.fromkeys(errors, 0)
+        inside = counted = no_band = 0
+        subsets = list(itertools.combinations(range(len(demos)), k))
+        for subset in subsets:
+            keep = list(subset)
+            test = [i for i in range(len(demos)) if i not in subset]
+            train = [demos[j] for j in keep]
+            for name, fit in fitters.items():
+                try:
+                    predict = fit(train, starts[keep], durations[keep])
+                except ConditionError:
+                    refused[name] += 1
+                    continue
+                errors[name] += [float(np.linalg.norm(
+                    predict(starts[i], float(durations[i])) - curves[i], axis=1).mean())
+                    for i in test]
+            model = _model('auto').fit(train, starts[keep])
+            for i in test:
+                predicted = evaluate(_exact_end(model.coefficients(starts[i])), TAU,
+                                     float(durations[i]))[0]
+                errors[AUTO].append(float(np.linalg.norm(predicted - curves[i], axis=1).mean()))
+            try:
+                for i in test:
+                    got = band_inside(model, starts[i], curves[i], float(durations[i]))
+                    inside += got[0]
+                    counted += got[1]
+            except NotFittedError:
+                no_band += 1
+        out[k] = {'errors': errors, 'refused': refused, 'subsets': len(subsets),
+                  'inside': inside, 'counted': counted, 'no_band': no_band}
+    return out
+
+
+def few_demos_rows(results: dict[str, dict[int, dict[str, object]]],
+                   bench_shapes: tuple[str, ...] = SHAPES) -> list[Row]:
+    """Make the rows of the few-demonstration comparison from :func:`few_demos_shape`."""
+    rows: list[Row] = []
+    shapes = list(results)
+    ours_label = "ridge='auto'"
+    for k in sorted({k for r in results.values() for k in r}):
+        per_shape: dict[str, dict[str, float]] = {}
+        refused: dict[str, int] = {}
+        subsets = 0
+        for shape in shapes:
+            entry = results[shape][k]
+            errors = entry['errors']
+            assert isinstance(errors, dict)
+            per_shape[shape] = {name: float(np.mean(e)) if e else float('nan')
+                                for name, e in errors.items()}
+            for name, count in entry['refused'].items():  # type: ignore[attr-defined]
+                refused[name] = refused.get(name, 0) + count
+            subsets += int(entry['subsets'])  # type: ignore[call-overload]
+        names = list(per_shape[shapes[0]])
+        means = {name: float(np.mean([per_shape[s][name] for s in shapes])) for name in names}
+        apart = {name: (float(np.mean([per_shape[s][name] for s in shapes if s in bench_shapes])),
+                        float(np.mean([per_shape[s][name] for s in shapes
+                                       if s not in bench_shapes])))
+                 for name in names}
+        best_peer = min(FEW_PEERS, key=lambda p: means[p])
+        label = f'K={k}, {len(shapes)} shapes'
+        for name in (AUTO, BASELINE, *FEW_PEERS):
+            note = (f'{apart[name][0]:.3f} on the bench shapes, {apart[name][1]:.3f} on the '
+                    'others')
+            target = None
+            if name == AUTO:
+                ours = np.array([per_shape[s][AUTO] for s in shapes])
+                base = np.array([per_shape[s][BASELINE] for s in shapes])
+                peer = np.array([per_shape[s][best_peer] for s in shapes])
+                note += (f'; {means[AUTO] / means[BASELINE]:.3f} x baseline '
+                         f'(below it on {int(np.sum(ours < base))}/{len(shapes)} shapes'
+                         f'{_wilcoxon(ours, base)}), {means[AUTO] / means[best_peer]:.3f} x '
+                         f'best peer ({best_peer}; below it on {int(np.sum(ours < peer))}/'
+                         f'{len(shapes)}{_wilcoxon(ours, peer)})')
+                if k > 1:
+                    target = f'< {min(means[BASELINE], means[best_peer]):.4f}'
+                else:
+                    note += '; one demonstration: the model is it, shifted'
+            display = ours_label if name == AUTO else name
+            rows.append(Row(FEW_GROUP, f'{label}: {display}', means[name], 'mm', target, note))
+        fitted = [per_shape[s][PAPER] for s in shapes if np.isfinite(per_shape[s][PAPER])]
+        rows.append(Row(FEW_GROUP, f'{label}: {PAPER} refused', 100.0 * refused[PAPER] / subsets,
+                        '% of subsets', None,
+                        f'of {subsets}; mean error where it fits {np.mean(fitted):.3f} mm'
+                        if fitted else f'of {subsets}: needs 3 (conditions + 1)'))
+        inside = sum(int(results[s][k]['inside']) for s in shapes)  # type: ignore[call-overload]
+        counted = sum(int(results[s][k]['counted'])  # type: ignore[call-overload]
+                      for s in shapes)
+        no_band = sum(int(results[s][k]['no_band'])  # type: ignore[call-overload]
+                      for s in shapes)
+        if counted:
+            shares = [int(results[s][k]['inside'])  # type: ignore[call-overload]
+                      / int(results[s][k]['counted'])  # type: ignore[call-overload]
+                      for s in shapes if int(results[s][k]['counted'])]  # type: ignore
+            rows.append(Row(FEW_BAND_GROUP, f'{label}: {ours_label} 95% band, held-out samples',
+                            100.0 * inside / counted, '%', None,
+                            f'per shape {100 * min(shares):.0f}-{100 * max(shares):.0f}%'
+                            + (f'; no band on {no_band} subsets' if no_band else '')))
+        else:
+            rows.append(Row(FEW_BAND_GROUP, f'{label}: {ours_label} subsets with a band', 0.0,
+                            '%', None, f'none of {no_band}: one demonstration has no residual '
+                            'to measure the variability with'))
+    return rows
+
+
+def _wilcoxon(ours: np.ndarray, other: np.ndarray) -> str:
+    """', one-sided Wilcoxon p = ...' of ours < other over shapes ('' when they never differ)."""
+    if np.all(ours == other):
+        return ''
+    return f', one-sided Wilcoxon p = {wilcoxon(ours, other, alternative="less").pvalue:.2g}'
+
+
+def run_few(shapes: tuple[str, ...] = SHAPES,
+            others: Optional[tuple[str, ...]] = None) -> list[Row]:
+    """Run the few-demonstration rows alone: K = 1, 2, 3, 5 on the 10 shapes and the others."""
+    fitters = few_fitters()
+    names = shapes + (_other_shapes() if others is None else others)
+    return few_demos_rows({shape: few_demos_shape(shape, fitters) for shape in names}, shapes)
+
+
 def run(shapes: tuple[str, ...] = SHAPES,
         others: Optional[tuple[str, ...]] = None) -> list[Row]:
     """Compare all methods on the bench's 10 shapes and the dataset's others, in one run."""
@@ -370,11 +536,12 @@ def run(shapes: tuple[str, ...] = SHAPES,
             rows.append(Row('lasa timing', f'{name}: generate time / {AUTO_TIMES}',
                             gen_ms / ours_times, 'x', None,
                             'same run, same folds; the caller makes the times'))
-    return rows
+    return rows + run_few(shapes, others)
 
 
 if __name__ == '__main__':
     sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
     from run_all import table
-    print(table(run()))
+    # --few: the few-demonstration rows alone.
+    print(table(run_few() if '--few' in sys.argv[1:] else run()))
     sys.exit(0)
