@@ -40,6 +40,13 @@ checked by ``generate``).  The
 coverage rows give the fraction of held-out samples (both coordinates, the exact end points left
 out) inside the 95% band of ``ridge='auto'``'s predictive distribution (Student's t: ``mean +-
 t_{0.975, dof} std`` with the residual degrees of freedom of the sine coefficients).
+
+The few-demonstration rows (:func:`run_few`; ``python bench/bench_lasa.py --few`` runs them
+alone) fit every method on every subset of K = 1, 2, 3, 5 of a shape's 7 demonstrations and
+predict each of the others, on all 30 shapes: ridge='auto' beside the baseline, ProMP with the
+covariance ridge and DMP, ridge=0's refusals, and the band's coverage of the held-out samples.
+Each row is the mean over the shapes of each shape's mean error, with the shapes it beats the
+baseline and the best peer on and a one-sided Wilcoxon signed-rank test over the shapes.
 """
 
 import contextlib
@@ -430,15 +437,21 @@ def few_demos_rows(results: dict[str, dict[int, dict[str, object]]],
                 ours = np.array([per_shape[s][AUTO] for s in shapes])
                 base = np.array([per_shape[s][BASELINE] for s in shapes])
                 peer = np.array([per_shape[s][best_peer] for s in shapes])
-                note += (f'; {means[AUTO] / means[BASELINE]:.3f} x baseline '
-                         f'(below it on {int(np.sum(ours < base))}/{len(shapes)} shapes'
-                         f'{_wilcoxon(ours, base)}), {means[AUTO] / means[best_peer]:.3f} x '
-                         f'best peer ({best_peer}; below it on {int(np.sum(ours < peer))}/'
-                         f'{len(shapes)}{_wilcoxon(ours, peer)})')
-                if k > 1:
-                    target = f'< {min(means[BASELINE], means[best_peer]):.4f}'
+                if abs(means[AUTO] / means[BASELINE] - 1.0) < 1e-3:
+                    # The same curves but for the N = 20 encoding: no count of wins.
+                    note += ('; the shifted mean itself (one demonstration: it, shifted), '
+                             'up to the N=20 encoding')
                 else:
-                    note += '; one demonstration: the model is it, shifted'
+                    note += (f'; {means[AUTO] / means[BASELINE]:.3f} x baseline '
+                             f'(below it on {int(np.sum(ours < base))}/{len(shapes)} shapes'
+                             f'{_wilcoxon(ours, base)})')
+                note += (f'; {means[AUTO] / means[best_peer]:.3f} x best peer ({best_peer}; '
+                         f'below it on {int(np.sum(ours < peer))}/{len(shapes)}'
+                         f'{_wilcoxon(ours, peer)})')
+                if k > len(CONDITIONS):
+                    # From q + 1 demonstrations the slopes can be estimated; below, the model
+                    # is the shifted mean by construction and has nothing to beat it with.
+                    target = f'< {min(means[BASELINE], means[best_peer]):.4f}'
             display = ours_label if name == AUTO else name
             rows.append(Row(FEW_GROUP, f'{label}: {display}', means[name], 'mm', target, note))
         fitted = [per_shape[s][PAPER] for s in shapes if np.isfinite(per_shape[s][PAPER])]

@@ -142,9 +142,14 @@ def test_user_errors_print_one_line_and_exit_1(model_file, tmp_path, capsys, arg
 
 def test_too_few_demonstrations_from_the_command_line(tmp_path, capsys):
     demos = write_demos(tmp_path, n=4)
-    assert cli.main(['fit', *demos, '-o', str(tmp_path / 'm.json'), '--phase', 'catch']) == 1
+    out = tmp_path / 'm.json'
+    # The paper's plain regression needs conditions + 1 demonstrations ...
+    assert cli.main(['fit', *demos, '-o', str(out), '--phase', 'catch', '--ridge', '0']) == 1
     assert "phase 'catch': 4 demonstrations, need at least 5 (conditions + 1)" in \
         capsys.readouterr().err
+    # ... the default, 'auto', fits from them (shrunk toward the shifted mean demonstration).
+    assert cli.main(['fit', *demos, '-o', str(out), '--phase', 'catch']) == 0
+    assert TaskModel.load(out)['catch'].training.n == 4
 
 
 @pytest.mark.parametrize('command', [[], ['fit'], ['generate'], ['inspect']])
