@@ -439,8 +439,9 @@ def few_demos_rows(results: dict[str, dict[int, dict[str, object]]],
                 peer = np.array([per_shape[s][best_peer] for s in shapes])
                 if abs(means[AUTO] / means[BASELINE] - 1.0) < 1e-3:
                     # The same curves but for the N = 20 encoding: no count of wins.
-                    note += ('; the shifted mean itself (one demonstration: it, shifted), '
-                             'up to the N=20 encoding')
+                    note += ('; the shifted mean itself'
+                             + (' (one demonstration: it, shifted)' if k == 1 else '')
+                             + ', up to the N=20 encoding')
                 else:
                     note += (f'; {means[AUTO] / means[BASELINE]:.3f} x baseline '
                              f'(below it on {int(np.sum(ours < base))}/{len(shapes)} shapes'
