@@ -33,8 +33,10 @@ data move the slopes only along the principal directions of the standardised con
 they span, and elsewhere the slopes stay at the prior mean (:func:`condition_directions`).  A
 chosen strength is estimated in the sub-model of the leading ``min(rank, n - 2)`` directions
 (:func:`chosen_directions`), which leaves every output one residual degree of freedom: with
-n <= q + 1 demonstrations the full model fits the centred data exactly at every strength, and
-the data cannot tell the noise from the slopes.  The fit then uses the same sub-model.  With
+n <= rank + 1 demonstrations the full model fits the centred data exactly at every strength,
+and the data cannot tell the noise from the slopes.  The fit then uses the same sub-model, and
+a group keeps its slopes only if they predict each demonstration from the others better than
+the others' mean does (one residual degree of freedom measures the noise poorly).  With
 n <= 2 (or no condition that varies) there is no direction: the strength is infinite and the
 model is the shifted mean (with n = 1, the one demonstration).  ``ridge=0``, the paper, needs
 n >= q + 1 demonstrations with ``[Q; 1]`` of full rank (:func:`check_conditions`).
@@ -46,7 +48,7 @@ directions the slopes do not use; the textbook OLS prediction interval
 ``Sigma (1 + q~^T (X^T X)^-1 q~)`` at strength 0).
 """
 
-from typing import NamedTuple, Optional, Sequence, Union
+from typing import Callable, NamedTuple, Optional, Sequence, Union
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -370,6 +372,18 @@ def _targets(targets: ArrayLike) -> FloatArray:
     return y[:, None] if y.ndim == 1 else y
 
 
+#: A criterion on centred targets, directions and strengths: (s, K) scores.
+Criterion = Callable[[FloatArray, ConditionDirections, FloatArray], FloatArray]
+
+
+def _scored(criterion: Criterion, targets: ArrayLike, conditions: ArrayLike,
+            strengths: ArrayLike, directions: Optional[int]) -> FloatArray:
+    """Apply a criterion (:func:`_loo` ...) to centred targets in the default directions."""
+    y = _targets(targets)
+    dirs = _default_directions(np.asarray(conditions, dtype=float), directions)
+    return criterion(y - y.mean(axis=0), dirs, np.asarray(strengths, dtype=float).reshape(-1))
+
+
 def loo_errors(targets: ArrayLike, conditions: ArrayLike, strengths: ArrayLike,
                directions: Optional[int] = None) -> FloatArray:
     """Closed-form leave-one-out squared error of the ridge fit, per strength and output.
@@ -399,9 +413,7 @@ def loo_errors(targets: ArrayLike, conditions: ArrayLike, strengths: ArrayLike,
         ``inf`` for a strength at which a demonstration has leverage 1 (the fit interpolates
         it).
     """
-    y = _targets(targets)
-    dirs = _default_directions(np.asarray(conditions, dtype=float), directions)
-    return _loo(y - y.mean(axis=0), dirs, np.asarray(strengths, dtype=float).reshape(-1))
+    return _scored(_loo, targets, conditions, strengths, directions)
 
 
 def _loo(yc: FloatArray, dirs: ConditionDirections, lams: FloatArray) -> FloatArray:
@@ -489,9 +501,7 @@ def gcv_errors(targets: ArrayLike, conditions: ArrayLike, strengths: ArrayLike,
     ndarray, shape (s, K)
         ``inf`` where ``df = n`` (the fit interpolates every demonstration).
     """
-    y = _targets(targets)
-    dirs = _default_directions(np.asarray(conditions, dtype=float), directions)
-    return _gcv(y - y.mean(axis=0), dirs, np.asarray(strengths, dtype=float).reshape(-1))
+    return _scored(_gcv, targets, conditions, strengths, directions)
 
 
 def _gcv(yc: FloatArray, dirs: ConditionDirections, lams: FloatArray) -> FloatArray:
@@ -540,9 +550,7 @@ def evidence_scores(targets: ArrayLike, conditions: ArrayLike,
     ndarray, shape (s, K)
         Larger is better; ``-inf`` for an output constant across the demonstrations.
     """
-    y = _targets(targets)
-    dirs = _default_directions(np.asarray(conditions, dtype=float), directions)
-    return _evidence(y - y.mean(axis=0), dirs, np.asarray(strengths, dtype=float).reshape(-1))
+    return _scored(_evidence, targets, conditions, strengths, directions)
 
 
 def _evidence(yc: FloatArray, dirs: ConditionDirections, lams: FloatArray) -> FloatArray:
