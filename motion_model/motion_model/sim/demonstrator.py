@@ -28,7 +28,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 import math
-from typing import List, NamedTuple, Optional, Tuple
+from typing import List, NamedTuple, Optional, Protocol, Tuple
 
 from motion_model.core.segmentation.filter import CausalDifferentiator
 from motion_model.core.segmentation.spec import FilterSpec
@@ -36,11 +36,13 @@ from motion_model.sim.errors import ParameterError, StateError
 from motion_model.sim.movement import bump as _bump, Movement as _Movement, State as _State
 from motion_model.sim.movement import state as _state
 from motion_model.sim.tracker_noise import TrackerNoise
-from motion_model.sim.world import ball_state, JugglingWorld, time_to_height, WorldParams
+from motion_model.sim.world import (ball_state, JugglingWorld, time_to_height, WorldEvent,
+                                    WorldParams)
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ['PHASES', 'FUMBLES', 'Style', 'PhaseTruth', 'Recording', 'VirtualDemonstrator']
+__all__ = ['PHASES', 'FUMBLES', 'Style', 'PhaseTruth', 'Recording', 'VirtualDemonstrator',
+           'World']
 
 FloatArray = NDArray[np.float64]
 #: Phase names of the juggling task, in order (as in config/juggling_task.yaml).
@@ -48,6 +50,15 @@ PHASES = ('toss', 'down', 'catch', 'return')
 #: Fumble kind -> the phase it spoils.
 FUMBLES = {'double_dip': 'toss', 'detour': 'down', 'overshoot': 'catch', 'hesitation': 'return'}
 Event = Tuple[float, str, FloatArray, FloatArray]
+
+
+class World(Protocol):
+    """What the performer samples the hand through: :class:`JugglingWorld`'s ``step``."""
+
+    def step(self, t: float, hand_position: FloatArray, hand_velocity: FloatArray,
+             hand_acceleration: FloatArray) -> List[WorldEvent]:
+        """Advance to ``t`` [s] with the hand's filtered ``[x, z]`` state; return the events."""
+        ...
 
 
 @dataclass(frozen=True)
@@ -257,7 +268,7 @@ class VirtualDemonstrator:
         self.world_params = world_params if world_params is not None else WorldParams()
         self.filter_spec = filter_spec if filter_spec is not None else FilterSpec()
 
-    def juggle(self, n_cycles: int) -> Recording:
+    def juggle(self, n_cycles: int, world: Optional[World] = None) -> Recording:
         """
         Record ``n_cycles`` juggling cycles.
 
@@ -269,6 +280,13 @@ class VirtualDemonstrator:
         ----------
         n_cycles : int
             Number of cycles, >= 1.
+        world : World, optional
+            The world the hand is sampled through; default a :class:`JugglingWorld` with
+            ``world_params``. The performer plans each cycle from the world's toss and catch
+            events, so a world that replays a recording's events (released on the samples
+            that recording has them on) re-derives that recording's movements and truth on
+            any CPU, where a simulated release can land on another sample after the last
+            bit of a filter estimate differs.
 
         Returns
         -------
@@ -277,19 +295,20 @@ class VirtualDemonstrator:
         """
         if isinstance(n_cycles, bool) or not isinstance(n_cycles, int) or n_cycles < 1:
             raise ParameterError(f'n_cycles: expected an integer >= 1, got {n_cycles!r}')
-        return _Session(self, n_cycles).run()
+        return _Session(self, n_cycles, world).run()
 
 
 class _Session:
     """One recording: plans the movements cycle by cycle and samples them through the world."""
 
-    def __init__(self, performer: VirtualDemonstrator, n_cycles: int) -> None:
+    def __init__(self, performer: VirtualDemonstrator, n_cycles: int,
+                 world: Optional[World] = None) -> None:
         self.performer = performer
         self.style = performer.style
         self.n_cycles = n_cycles
         self.rng = np.random.default_rng([performer.seed, 1])
         self.dt = 1.0 / performer.rate_hz
-        self.world = JugglingWorld(performer.world_params)
+        self.world: World = world if world is not None else JugglingWorld(performer.world_params)
         self.filter = CausalDifferentiator(performer.filter_spec)
         self.times: List[float] = []
         self.clean: List[FloatArray] = []
