@@ -31,14 +31,21 @@ generated from them (``make docs``). In outline::
           - {criterion: acceleration_below | position_reached | event |
                         velocity_sign_change | speed_above | speed_below | tau_complete |
                         timeout, ...}
+    learned: {...}          # written by `motion-model learn-segmentation` (see below)
+
+A *template* (``motion-model learn-segmentation``, :mod:`.template`) is a task file in which an
+``end`` list may hold one ``{learn: ...}`` slot that the command fills with the criterion it
+learns from labelled boundaries; the task file it writes records how in ``learned``.
 """
 
 from __future__ import annotations
 
+import copy
 from dataclasses import dataclass, field
 import math
 import os
-from typing import Any, ClassVar, Dict, List, Mapping, Optional, Sequence, Tuple, Union
+from typing import (Any, Callable, ClassVar, Dict, List, Mapping, Optional, Sequence, Tuple,
+                    Union)
 
 from motion_model.core.constraints import FREE_DURATION
 from motion_model.core.segmentation.errors import TaskSpecError
@@ -49,7 +56,7 @@ __all__ = [
     'PositionReached', 'EventCriterion', 'VelocitySignChange', 'SpeedAbove', 'SpeedBelow',
     'TauComplete', 'Timeout',
     'PhaseSpec', 'TaskSpec', 'Key', 'NO_DEFAULT', 'TASK_KEYS', 'TOPIC_KEYS', 'FILTER_KEYS',
-    'PHASE_KEYS', 'CONSTRAINT_KEYS', 'CRITERION_KEYS',
+    'PHASE_KEYS', 'CONSTRAINT_KEYS', 'CRITERION_KEYS', 'LEARNED_KEYS', 'LEARN_SLOT',
 ]
 
 #: The task-file version this module reads and writes.
@@ -361,6 +368,10 @@ class TaskSpec:
         The causal differentiator's settings (the file's ``filter``).
     targets : dict
         Target name -> fixed point ``(x, y, z)`` [m] (NaN where not given) or None (runtime).
+    learned : dict or None
+        The file's ``learned`` block (see :data:`LEARNED_KEYS`): how
+        ``motion-model learn-segmentation`` chose the end criteria, from which labels, with
+        which boundary errors; None for a task file written by hand.
     source : str
         Where the spec was read from (for messages).
 
@@ -376,6 +387,7 @@ class TaskSpec:
     target_topics: Dict[str, str] = field(default_factory=dict, hash=False)
     filter_spec: FilterSpec = FilterSpec()
     targets: Dict[str, Optional[Point]] = field(default_factory=dict, hash=False)
+    learned: Optional[Dict[str, Any]] = field(default=None, hash=False)
     source: str = '<memory>'
 
     @property
@@ -457,6 +469,7 @@ class TaskSpec:
             'targets': {name: None if point is None else _point_to_dict(point)
                         for name, point in self.targets.items()},
             'phases': [_phase_to_dict(p) for p in self.phases],
+            **({'learned': copy.deepcopy(self.learned)} if self.learned is not None else {}),
         }
 
 
@@ -534,6 +547,8 @@ TASK_KEYS: Tuple[Key, ...] = (
         'or a phase name.', default={}),
     Key('phases', 'list', 'The phases in order, unique names (see `phases[]`).',
         required=True),
+    Key('learned', 'mapping', 'Written by `motion-model learn-segmentation`: how the end '
+        'criteria were learned (see `learned`); absent in a file written by hand.'),
 )
 #: ``topics``.
 TOPIC_KEYS: Tuple[Key, ...] = (
@@ -595,6 +610,28 @@ CONSTRAINT_KEYS: Tuple[Key, ...] = (
         f'it; never start.*; `{FREE_DURATION}` lets the duration change too (the plan takes the '
         'duration the constraint chooses; not with `duration: world`).', default=[]),
 )
+#: ``learned``: provenance that ``motion-model learn-segmentation`` writes (the training report
+#: draws the learned rules from it). Keys besides these are refused; their values are checked
+#: as far as the report reads them.
+LEARNED_KEYS: Tuple[Key, ...] = (
+    Key('command', 'string', 'The command line that wrote the file.', required=True),
+    Key('recording', 'string', 'The recording the rules were learned on.', required=True),
+    Key('labels', 'string', 'The labels file.', required=True),
+    Key('template', 'string', 'The template the criteria were filled into.', required=True),
+    Key('labelled', 'list', 'The labelled segments: `{phase, start_s, end_s}` [s], on the '
+        "recording's time base.", required=True),
+    Key('phases', 'mapping', 'Per phase whose criterion was learned: the rule, its boundary '
+        'errors [ms] and the segments it accepted and rejected.', required=True),
+    Key('errors', 'mapping', 'Boundary errors [ms] over every phase: on the labelled segments, '
+        'on the others a truth file gave, and left out one labelled cycle at a time.',
+        default={}),
+    Key('truth', 'string', 'The truth file the unlabelled cycles were scored against; null: '
+        'none.', default=None, nullable=True),
+    Key('cpu_s', 'number', 'CPU time of the search.', default=None, minimum=0.0, unit='s',
+        nullable=True),
+)
+#: The key of a template's slot in an ``end`` list (``- learn: {...}``).
+LEARN_SLOT = 'learn'
 _VALID_TEXT = 'Whether a segment this criterion ends is a demonstration of the phase.'
 #: ``phases[].end[]``: the keys of each criterion besides ``criterion`` itself.
 CRITERION_KEYS: Dict[str, Tuple[Key, ...]] = {
@@ -922,8 +959,15 @@ def _parse_criterion(value: Any, where: _Where, phase_name: str, variables: Tupl
     return Timeout(after_s=_scalar(keys, 'after_s', data, where), **common)
 
 
-def _parse_phase(value: Any, where: _Where,
-                 targets: Mapping[str, Optional[Point]]) -> PhaseSpec:
+#: Reads a template's ``learn`` slot: (value, where, phase name, variables, targets, the
+#: number of criteria before it) -> the slot (see :mod:`.template`).
+SlotParser = Callable[[Any, '_Where', str, Tuple[str, ...], Mapping[str, Optional[Point]], int],
+                      Any]
+
+
+def _parse_phase(value: Any, where: _Where, targets: Mapping[str, Optional[Point]],
+                 slot_parser: Optional[SlotParser] = None,
+                 slots: Optional[List[Any]] = None) -> PhaseSpec:
     if isinstance(value, dict) and isinstance(value.get('name'), str):
         where = _Where(*where.parts[:-1], f'phase {value["name"]!r}')
     data = _mapping(value, where, *_names(PHASE_KEYS))
@@ -982,8 +1026,27 @@ def _parse_phase(value: Any, where: _Where,
                 f'unknown target {target!r}; targets declared: {declared}')
     if not isinstance(data['end'], list) or not data['end']:
         raise (where / 'end').error(f'expected a non-empty list of criteria, got {data["end"]!r}')
-    end = tuple(_parse_criterion(c, where / f'end[{i}]', name, variables, targets)
-                for i, c in enumerate(data['end']))
+    criteria: List[Criterion] = []
+    has_slot = False
+    for i, item in enumerate(data['end']):
+        iwhere = where / f'end[{i}]'
+        if isinstance(item, dict) and LEARN_SLOT in item:
+            if slot_parser is None or slots is None:
+                raise iwhere.error(f'a {LEARN_SLOT!r} slot belongs in a template for '
+                                   '`motion-model learn-segmentation`, which fills it; a task '
+                                   'file names its criteria')
+            if len(item) != 1:
+                others = ', '.join(repr(k) for k in item if k != LEARN_SLOT)
+                raise iwhere.error(f'a {LEARN_SLOT!r} slot is a mapping with that one key; '
+                                   f'got also {others}')
+            if has_slot:
+                raise iwhere.error(f'a second {LEARN_SLOT!r} slot: a phase has at most one')
+            has_slot = True
+            slots.append(slot_parser(item[LEARN_SLOT], iwhere / LEARN_SLOT, name, variables,
+                                     targets, len(criteria)))
+            continue
+        criteria.append(_parse_criterion(item, iwhere, name, variables, targets))
+    end = tuple(criteria)
     for i, criterion in enumerate(end):
         if isinstance(criterion, Timeout) and criterion.after_s < min_duration:
             raise (where / f'end[{i}]' / 'timeout').error(
@@ -1014,8 +1077,34 @@ def _check_condition(name: str, where: _Where, variables: Tuple[str, ...],
                           f'(targets: {declared})')
 
 
-def _parse_task(data: Any, source: str) -> TaskSpec:
-    where = _Where(f'task file {source!r}')
+def _parse_learned(value: Any, where: _Where, phases: Sequence[str]) -> Dict[str, Any]:
+    """Check a ``learned`` block as far as the report reads it; return a copy."""
+    data = _mapping(value, where, *_names(LEARNED_KEYS))
+    for key in LEARNED_KEYS:
+        if key.kind in ('string', 'number'):
+            _scalar(LEARNED_KEYS, key.name, data, where)
+    labelled = data['labelled']
+    if not isinstance(labelled, list):
+        raise (where / 'labelled').error(f'expected a list, got {labelled!r}')
+    for i, item in enumerate(labelled):
+        iwhere = where / f'labelled[{i}]'
+        entry = _mapping(item, iwhere, ('phase', 'start_s', 'end_s'), ('cycle',))
+        _choice(entry['phase'], iwhere / 'phase', phases)
+        start = _number(entry['start_s'], iwhere / 'start_s', 's')
+        if _number(entry['end_s'], iwhere / 'end_s', 's') <= start:
+            raise iwhere.error('end_s must be after start_s')
+    rules = _mapping(data['phases'], where / 'phases', (), phases)
+    for name, rule in rules.items():
+        if not isinstance(rule, dict):
+            raise (where / 'phases' / name).error(f'expected a mapping, got {rule!r}')
+    if 'errors' in data and not isinstance(data['errors'], dict):
+        raise (where / 'errors').error(f'expected a mapping, got {data["errors"]!r}')
+    return copy.deepcopy(dict(data))
+
+
+def _parse_task(data: Any, source: str, slot_parser: Optional[SlotParser] = None,
+                slots: Optional[List[Any]] = None) -> TaskSpec:
+    where = _Where(f'{"task file" if slot_parser is None else "template"} {source!r}')
     top = _mapping(data, where, *_names(TASK_KEYS))
     version = top['format_version']
     if version != FORMAT_VERSION:
@@ -1060,7 +1149,7 @@ def _parse_task(data: Any, source: str) -> TaskSpec:
     raw_phases = top['phases']
     if not isinstance(raw_phases, list) or not raw_phases:
         raise (where / 'phases').error(f'expected a non-empty list, got {raw_phases!r}')
-    phases = tuple(_parse_phase(p, where / f'phases[{i}]', targets)
+    phases = tuple(_parse_phase(p, where / f'phases[{i}]', targets, slot_parser, slots)
                    for i, p in enumerate(raw_phases))
     names = [p.name for p in phases]
     repeated = sorted({n for n in names if names.count(n) > 1})
@@ -1070,7 +1159,9 @@ def _parse_task(data: Any, source: str) -> TaskSpec:
     if clash:
         raise (where / 'targets').error(f'{", ".join(clash)}: a target may not share a name '
                                         'with a phase')
+    learned = (_parse_learned(top['learned'], where / 'learned', names)
+               if 'learned' in top else None)
     return TaskSpec(name=name, phases=phases, frame=frame, cyclic=cyclic, n_samples=n_samples,
                     pose_topic=pose_topic, events_topic=events_topic,
                     target_topics=target_topics, filter_spec=filter_spec,
-                    targets=targets, source=source)
+                    targets=targets, learned=learned, source=source)
