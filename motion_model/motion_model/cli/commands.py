@@ -3,7 +3,8 @@
 Every subcommand is one ``(name, register)`` pair of :data:`SUBCOMMANDS`, imported plainly:
 ``register(subparsers)`` adds its parser and sets ``func`` (``func(args) -> int``) as the parser
 default. fit, generate and inspect (CSV demonstrations and model files) are here; train is
-:mod:`motion_model.cli.train`, demo :mod:`motion_model.demo.run`, soak
+:mod:`motion_model.cli.train`, learn-segmentation :mod:`motion_model.cli.learn_segmentation`,
+demo :mod:`motion_model.demo.run`, soak
 :mod:`motion_model.testing.soak.run`. User errors (a bad file, a bad option) print one line
 ``motion-model <command>: error: ...`` and exit with status 1; no traceback.
 """
@@ -17,7 +18,7 @@ import sys
 from typing import Any, Callable, Optional, Sequence, TextIO
 
 from motion_model import __version__
-from motion_model.cli import train
+from motion_model.cli import learn_segmentation, train
 from motion_model.cli.arguments import ridge_argument
 from motion_model.core import ModelError, PhaseModel, TaskModel, Trajectory
 from motion_model.core.regression import RIDGE_METHODS
@@ -435,6 +436,7 @@ SUBCOMMANDS: list[tuple[str, Register]] = [
     ('generate', _register_generate),
     ('inspect', _register_inspect),
     ('train', train.register_cli),
+    ('learn-segmentation', learn_segmentation.register_cli),
     ('demo', demo.COMMAND.register),
     ('soak', soak.COMMAND.register),
 ]

@@ -199,6 +199,11 @@ class TrainingResult:
         Pose samples read over all recordings.
     timings : dict of str to float
         Wall time of each step [s]: ``read``, ``segment``, ``fit``, ``total``.
+    recordings : tuple of Recording
+        The recordings, as read.
+    segments : tuple of tuple of Segment
+        Per recording, every segment the state machine cut (valid or not), in time order:
+        what the report draws a learned task's boundaries from.
     """
 
     task_model: TaskModel
@@ -207,6 +212,8 @@ class TrainingResult:
     sources: Tuple[str, ...]
     n_samples: int
     timings: Dict[str, float]
+    recordings: Tuple[Recording, ...] = ()
+    segments: Tuple[Tuple[Segment, ...], ...] = ()
 
 
 # -- recordings ------------------------------------------------------------------------------
@@ -378,8 +385,10 @@ def _target_name(names: Mapping[str, str], topic: str) -> str:
 def describe_criterion(criterion: Criterion) -> str:
     """Say in words what an end criterion waits for (for error messages and the report)."""
     if isinstance(criterion, AccelerationBelow):
+        moving = ('' if criterion.min_velocity is None else
+                  f' while its velocity is at least {criterion.min_velocity:g} m/s')
         return (f'acceleration_below ({criterion.component} acceleration below '
-                f'{criterion.threshold:g} m/s^2)')
+                f'{criterion.threshold:g} m/s^2{moving})')
     if isinstance(criterion, PositionReached):
         return (f'position_reached (within {criterion.radius:g} m of target '
                 f"'{criterion.target}')")
@@ -523,6 +532,7 @@ def train(recordings: Sequence[Recording], spec: TaskSpec, *, robust: bool = Tru
     collected: Dict[str, Tuple[List[Any], List[FloatArray]]] = {p.name: ([], [])
                                                                 for p in spec.phases}
     total_segments = 0
+    every: List[Tuple[Segment, ...]] = []
     for rec in recordings:
         try:
             segments: List[Segment] = segment_recording(spec, rec.times, rec.positions,
@@ -530,6 +540,7 @@ def train(recordings: Sequence[Recording], spec: TaskSpec, *, robust: bool = Tru
         except SegmentationError as err:
             raise TrainingError(f'{rec.source}: cannot be segmented: {err}') from None
         total_segments += len(segments)
+        every.append(tuple(segments))
         for segment in segments:
             phase = phases[segment.phase]
             phase.reasons[segment.reason] = phase.reasons.get(segment.reason, 0) + 1
@@ -567,7 +578,7 @@ def train(recordings: Sequence[Recording], spec: TaskSpec, *, robust: bool = Tru
     return TrainingResult(task_model=task_model, spec=spec, phases=phases,
                           sources=tuple(r.source for r in recordings),
                           n_samples=int(sum(r.times.size for r in recordings)),
-                          timings=timings)
+                          timings=timings, recordings=tuple(recordings), segments=tuple(every))
 
 
 def _metadata(spec: TaskSpec, phases: Mapping[str, PhaseTraining],
@@ -594,6 +605,10 @@ def _metadata(spec: TaskSpec, phases: Mapping[str, PhaseTraining],
         'sources': [r.source for r in recordings],
         # Only when a bag was cut off: what the model was not trained on.
         **(damaged if damaged['damaged_sources'] else {}),
+        # Only for a task file from `motion-model learn-segmentation`: its labels and errors.
+        **({'segmentation_learned': {key: spec.learned.get(key) for key in
+                                     ('recording', 'labels', 'template', 'errors')}}
+           if spec.learned is not None else {}),
         'robust': {'enabled': robust, 'threshold': threshold, 'max_fraction': max_fraction},
         'training_time_s': round(timings['total'], 3),
         # The final-velocity constraints of the task file, 'from_demonstrations' resolved [m/s].

@@ -7,10 +7,12 @@ paper's Fig. 2 (a coefficient against two conditions, the fitted plane through t
 Q-Q plots of the regression residuals with their Lilliefors p-values, the coefficient table with
 95 % intervals and F-tests, the jackknife ratios, the leave-one-out errors, the model's 95 %
 predictive band on left-out demonstrations with its coverage, the chosen N, and the excluded
-demonstrations with the reason.  A summary says whether the paper's claims hold on this
-data: residuals "Gaussian-like", and jackknife deviations "one or two orders of magnitude" below
-the estimates (over every entry of F, and over the significant ones, the paper's "relevant
-parameters").  Matplotlib runs on the Agg backend: no display is needed.
+demonstrations with the reason (and, for a task file from ``motion-model learn-segmentation``,
+the learned end criteria beside the labelled cycle they came from:
+:mod:`~motion_model.training.report_learned`).  A summary says whether the paper's claims
+hold on this data: residuals "Gaussian-like", and jackknife deviations "one or two orders of
+magnitude" below the estimates (over every entry of F, and over the significant ones, the
+paper's "relevant parameters").  Matplotlib runs on the Agg backend: no display is needed.
 """
 
 from __future__ import annotations
@@ -36,6 +38,7 @@ from motion_model.core.statistics import (  # noqa: E402
     CoefficientStatistics, JACKKNIFE_CLAIM_RATIO, leave_one_out_error, LeaveOneOutResult,
     phase_statistics, PhaseStatistics)
 from motion_model.training.pipeline import PhaseTraining, TrainingResult  # noqa: E402
+from motion_model.training.report_learned import learned_section  # noqa: E402
 import numpy as np  # noqa: E402
 from numpy.typing import NDArray  # noqa: E402
 from scipy import stats as scipy_stats  # noqa: E402
@@ -771,9 +774,11 @@ def write_report(result: TrainingResult, directory: PathLike, *, alpha: float = 
         'level predicts by chance); the jackknife deviation of the estimated planes is "one or '
         f'two orders of magnitude" below the estimates (holds when the median ratio is at most '
         f'{JACKKNIFE_CLAIM_RATIO:g}).</p></section>')
+    learned, pictures = learned_section(result, out, dpi, _img)
+    images.extend(pictures)
     document = (f'<!DOCTYPE html><html lang="en"><head><meta charset="utf-8"><title>'
                 f'{html.escape(page_title)}</title><style>{_STYLE}</style></head><body>'
-                f'{header}{summary}{"".join(sections)}</body></html>')
+                f'{header}{summary}{learned}{"".join(sections)}</body></html>')
     page = out / 'report.html'
     page.write_text(document, encoding='utf-8')
     return ReportFiles(html=page, images=tuple(images), summary=summary_lines, phases=reports)
