@@ -92,14 +92,17 @@ def _found_end(segments: Sequence[Segment], phase: str, start_s: float,
 
 
 def _draw(ax: Any, criterion: Criterion, signals: Signals, phase_variables: Tuple[str, ...],
-          start_s: float) -> str:
-    """Draw what ``criterion`` judges over the window; return the y label."""
+          start_s: float, secondary: bool = True) -> str:
+    """Draw what ``criterion`` judges (and, ``secondary``, its velocity condition).
+
+    Returns the y label.
+    """
     t = signals.times
     if isinstance(criterion, AccelerationBelow):
         axis = _AXIS[criterion.component]
         ax.plot(t, signals.acceleration[:, axis], color='#1f77b4', lw=1)
         ax.axhline(criterion.threshold, color='#d62728', lw=1, ls='--')
-        if criterion.min_velocity is not None:
+        if criterion.min_velocity is not None and secondary:
             twin = ax.twinx()
             twin.plot(t, signals.velocity[:, axis], color='#888', lw=0.8)
             twin.axhline(criterion.min_velocity, color='#888', lw=0.8, ls=':')
@@ -150,6 +153,23 @@ def _draw(ax: Any, criterion: Criterion, signals: Signals, phase_variables: Tupl
     return criterion.kind
 
 
+def _fit_y(ax: Any) -> None:
+    """Scale an inset's y axis to its lines inside its time window."""
+    low, high = ax.get_xlim()
+    values = [line.get_ydata()[(line.get_xdata() >= low) & (line.get_xdata() <= high)]
+              for line in ax.get_lines() if len(line.get_xdata()) > 2]
+    values = [v for v in values if v.size]
+    if not values:
+        return
+    data = np.concatenate(values)
+    levels = [line.get_ydata()[0] for line in ax.get_lines() if len(line.get_xdata()) == 2
+              and line.get_ydata()[0] == line.get_ydata()[1]]
+    low_y = min([float(np.min(data)), *levels])
+    high_y = max([float(np.max(data)), *levels])
+    pad = 0.1 * (high_y - low_y) or 1.0
+    ax.set_ylim(low_y - pad, high_y + pad)
+
+
 def _figure(result: TrainingResult, learned: Dict[str, Any], recording: Recording,
             segments: Sequence[Segment], path: pathlib.Path, dpi: int) -> pathlib.Path:
     cycle = _cycle(learned['labelled'])
@@ -161,31 +181,38 @@ def _figure(result: TrainingResult, learned: Dict[str, Any], recording: Recordin
                               [e for e in recording.events if first - _LEAD_S <= e[0]],
                               recording.targets)
     phases = [name for name in result.spec.phase_names if name in learned['phases']]
-    fig, axes = plt.subplots(len(phases), 1, figsize=(10, 1.9 * len(phases) + 0.6),
-                             sharex=True, squeeze=False)
-    for ax, name in zip(axes[:, 0], phases):
+    # Left the cycle; right the 0.16 s around each labelled end, where the samples count.
+    fig, axes = plt.subplots(len(phases), 2, figsize=(11, 1.9 * len(phases) + 0.6),
+                             squeeze=False, gridspec_kw={'width_ratios': [4, 1]})
+    for (ax, zoom), name in zip(axes, phases):
         rule = learned['phases'][name]
         phase = result.spec.phase(name)
         criterion = phase.end[int(rule.get('position', 0))]
         label = next((s for s in cycle if s['phase'] == name), None)
         start_s = label['start_s'] if label else first
-        ylabel = _draw(ax, criterion, signals, phase.variables, start_s)
-        ax.set_ylabel(ylabel, fontsize=7)
-        ax.tick_params(labelsize=7)
+        ax.set_ylabel(_draw(ax, criterion, signals, phase.variables, start_s), fontsize=7)
+        _draw(zoom, criterion, signals, phase.variables, start_s, secondary=False)
+        offset = 'not labelled in this cycle'
         if label is not None:
             ax.axvspan(label['start_s'], label['end_s'], color='#2ca02c', alpha=0.08)
-            ax.axvline(label['end_s'], color='#2ca02c', lw=1.5, ls='--', label='labelled end')
             found = _found_end(segments, name, label['start_s'], label['end_s'])
-            if found is not None:
-                ax.axvline(found, color='#ff7f0e', lw=1.2, label='found end')
+            zoom.set_xlim(label['end_s'] - 0.08, label['end_s'] + 0.08)
+            _fit_y(zoom)
+            for where in (ax, zoom):
+                where.axvline(label['end_s'], color='#2ca02c', lw=1.5, ls='--',
+                              label='labelled end')
+                if found is not None:
+                    where.axvline(found, color='#ff7f0e', lw=1.2, label='found end')
             offset = ('not found' if found is None else
-                      f'found {1e3 * (found - label["end_s"]):+.1f} ms from the label')
-        else:
-            offset = 'not labelled in this cycle'
+                      f'found {round(1e3 * (found - label["end_s"]), 1) + 0.0:+.1f} ms from '
+                      'the label')
+        for where in (ax, zoom):
+            where.tick_params(labelsize=6)
         ax.set_title(f'{name}: {rule["rule"]}; end {offset}', fontsize=8, loc='left')
         ax.set_xlim(first - 0.15, last + 0.15)
-    axes[0, 0].legend(fontsize=7, loc='upper right')
+    axes[0, 1].legend(fontsize=6, loc='best')
     axes[-1, 0].set_xlabel('time [s]', fontsize=8)
+    axes[-1, 1].set_xlabel('around the labelled end [s]', fontsize=8)
     fig.suptitle(f'Learned rules on labelled cycle {cycle[0].get("cycle", "")} of '
                  f'{learned["recording"]} (green: labelled phase; red dashed: threshold)',
                  fontsize=9)

@@ -16,11 +16,11 @@ a phase's ``end`` list may hold one *learn slot* in place of a criterion::
 In a candidate, a numeric key given as ``[low, high]`` is searched over that interval, a
 number (or ``null``, where the criterion allows it) is kept; a key whose values are names
 (``component``, ``direction``, ``name``) given as a list is searched among them, a name is kept;
-``components``, ``target`` and ``valid`` are kept as given. A key left out takes the default
-:data:`CANDIDATE_KEYS` lists (searched or kept). The slot's position in ``end`` is the learned
-criterion's priority; the other criteria stay as they are and are part of the search (a
-timeout that would fire first counts). Everything else of the template is checked as a task
-file is (:mod:`.spec`), with the same messages naming the file, the phase and the key.
+``components``, ``target`` and ``valid`` are kept as given. A key left out takes its default
+(``CANDIDATE_KEYS``, the table of docs/task-file.md), searched or kept. The slot's position in
+``end`` is the learned criterion's priority; the other criteria stay as they are and are part
+of the search (a timeout that would fire first counts). Everything else of a template is
+checked as a task file is, with the same messages naming the file, the phase and the key.
 """
 
 from __future__ import annotations
