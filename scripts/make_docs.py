@@ -515,10 +515,58 @@ def render_task_file() -> str:
         summary = rst_to_markdown(' '.join((inspect.getdoc(spec.CRITERIA[kind]) or '')
                                            .split('\n\n')[0].split()))
         body += [f'### `{kind}`', '', summary, '', *_key_table(keys), '']
-    body += ['## Example: `config/juggling_task.yaml`', '', '```yaml',
+    body += ['## `learned`', '',
+             'Written by `motion-model learn-segmentation` into the task file it makes '
+             '([learned segmentation](learned-segmentation.md)); the training report draws the '
+             'learned rules from it.', '', *_key_table(spec.LEARNED_KEYS), '',
+             *_template_section(),
+             '## Example: `config/juggling_task.yaml`', '', '```yaml',
              example.read_text(encoding='utf-8').rstrip('\n'), '```']
     return _page('The task file', ['motion_model/motion_model/core/segmentation/spec.py',
+                                   'motion_model/motion_model/core/segmentation/template.py',
                                    'motion_model/config/juggling_task.yaml'], body)
+
+
+def _learnable_default(item: Any) -> str:
+    from motion_model.core.segmentation import template
+    default = item.default
+    if item.name == 'target':
+        return 'required'
+    if default is template.VARIABLES or default is template.RECORDING_EVENTS:
+        return default
+    if isinstance(default, tuple) and len(default) == 2 and all(
+            isinstance(v, float) for v in default):
+        return f'searched over `[{format_value(default[0])}, {format_value(default[1])}]`'
+    if isinstance(default, tuple):
+        return 'searched among ' + ', '.join(f'`{v}`' for v in default)
+    return 'kept: `null`' if default is None else f'kept: `{format_value(default)}`'
+
+
+def _template_section() -> list[str]:
+    """Return the template form's section: its slot, and per kind a candidate's defaults."""
+    from motion_model.core.segmentation import template
+    intro = rst_to_markdown(inspect.getdoc(template).split('\n\n', 1)[1]
+                            .split('\n\n')[-1].replace('\n', ' '))
+    lines = ['## Templates (`motion-model learn-segmentation`)', '',
+             "A template is a task file in which a phase's `end` list may hold one learn slot, "
+             '`- learn: {candidates: [...], min_duration_s: ...}` (or `- learn: [...]`, the '
+             'candidates alone), which the command fills with the criterion it learns '
+             '([learned segmentation](learned-segmentation.md); '
+             '`config/juggling_template.yaml` is the example). ' + intro, '',
+             '| Key of the slot | Meaning |', '|---|---|']
+    lines += [f'| `{item.name}` | {_cell(item.text)} |' for item in template.SLOT_KEYS]
+    lines += ['', '### Candidates', '',
+              'A candidate is a kind name, or a mapping `{criterion: <kind>, ...}` with the '
+              'keys of that kind (`tau_complete` cannot be learned: it never fires on a '
+              'recording). Each key, when the candidate leaves it out:', '',
+              '| Kind | Key | Left out | Grid points when searched | Unit | Note |',
+              '|---|---|---|---|---|---|']
+    for kind, items in template.CANDIDATE_KEYS.items():
+        for item in items:
+            steps = str(item.steps) if item.kind == 'number' and item.steps else ''
+            lines.append(f'| `{kind}` | `{item.name}` | {_cell(_learnable_default(item))} | '
+                         f'{steps} | {item.unit} | {_cell(item.text)} |')
+    return lines + ['']
 
 
 def render_cli() -> str:

@@ -149,13 +149,13 @@ def test_help_on_every_subcommand(command, capsys):
 
 
 def test_every_subcommand_is_a_plain_import_in_the_help_order(capsys):
-    assert [name for name, _ in cli.SUBCOMMANDS] == ['fit', 'generate', 'inspect', 'train',
-                                                     'demo', 'soak']
+    names = ['fit', 'generate', 'inspect', 'train', 'learn-segmentation', 'demo', 'soak']
+    assert [name for name, _ in cli.SUBCOMMANDS] == names
     with pytest.raises(SystemExit):
         cli.main(['--help'])
     listed = [line.split()[0] for line in capsys.readouterr().out.splitlines()
               if line.startswith('    ') and not line.startswith('     ')]
-    assert listed == ['fit', 'generate', 'inspect', 'train', 'demo', 'soak']
+    assert listed == names
 
 
 def _loaded(statements, prefixes):
