@@ -200,8 +200,6 @@ class Instance:
         The last sample the search follows it to.
     cycle : int or None
         Its cycle, if the labels say.
-    row : str
-        Where it is in the labels file.
 
     """
 
@@ -210,7 +208,6 @@ class Instance:
     end: int
     horizon: int
     cycle: Optional[int] = None
-    row: str = ''
 
 
 def instances_from_labels(labels: Labels, times: ArrayLike) -> List[Instance]:
@@ -222,8 +219,7 @@ def instances_from_labels(labels: Labels, times: ArrayLike) -> List[Instance]:
     out = []
     for segment, (start, end) in zip(labels.segments, indices):
         horizon = min(t.size - 1, int(end) + max(int(end - start), extra))
-        out.append(Instance(segment.phase, int(start), int(end), horizon, segment.cycle,
-                            segment.row))
+        out.append(Instance(segment.phase, int(start), int(end), horizon, segment.cycle))
     return out
 
 
@@ -570,7 +566,7 @@ class LearnedTask:
     phases : dict of str to PhaseLearning
         Per slot.
     cpu_s : float
-        CPU time of the search, the filter's run included [s].
+        CPU time of the search [s] (the filter's run, :func:`compute_signals`, not counted).
 
     """
 
@@ -643,16 +639,13 @@ class _Search:
         self.criteria = list(phase.end)
         self.criteria.insert(slot.position, self.prototype)
 
-    def errors(self, points: Mapping[str, FloatArray], count: int,
-               instances: Optional[Sequence[int]] = None) -> IntArray:
-        """(k, P) errors [samples] of the grid points on the labelled segments."""
+    def errors(self, points: Mapping[str, FloatArray], count: int) -> IntArray:
+        """Return the (k, P) errors [samples] of grid points on the labelled segments."""
         overrides = {name: values for name, values in points.items()
                      if name != 'min_duration_s'}
         duration = points.get('min_duration_s', np.full(count, self.fixed_min_duration))
-        chosen = range(len(self.instances)) if instances is None else instances
         rows = []
-        for k in chosen:
-            instance = self.instances[k]
+        for k, instance in enumerate(self.instances):
             boundary, _ = evaluate_phase(self.signals, instance, self.phase, self.criteria,
                                          {self.slot.position: overrides}, duration)
             rows.append(np.where(boundary >= _NEVER, self.horizon[k],
@@ -746,7 +739,8 @@ def _search(search: _Search, cycles: Sequence[int]) -> CandidateResult:
     best = search.choose(axes, errors, everything)
     point, ranges = search.refine({name: float(values[best])
                                    for name, values in points.items()})
-    # Left out one cycle at a time: chosen on the other cycles' segments, scored on its own.
+    # Left out one cycle at a time: chosen on the other cycles' segments (on the coarse grid),
+    # scored on its own.
     loo = np.zeros(len(search.instances), dtype=np.int64)
     for cycle in sorted(set(cycles)):
         held = [k for k in everything if cycles[k] == cycle]

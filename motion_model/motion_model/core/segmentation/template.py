@@ -211,7 +211,7 @@ class LearnSlot:
     position: int
     candidates: Tuple[Candidate, ...]
     min_duration_s: Union[None, float, Tuple[float, float]] = None
-    min_duration_steps: int = 7
+    min_duration_steps: int = 0
 
 
 @dataclass(frozen=True)
@@ -303,7 +303,9 @@ def _parse_slot(value: Any, where: _Where, phase: str, variables: Tuple[str, ...
         min_duration = _number_or_range(data['min_duration_s'], where / 'min_duration_s', 's',
                                         minimum=0.0, nullable=False)
     return LearnSlot(phase=phase, position=position, candidates=candidates,
-                     min_duration_s=min_duration)
+                     min_duration_s=min_duration,
+                     min_duration_steps=next(k.steps for k in SLOT_KEYS
+                                             if k.name == 'min_duration_s'))
 
 
 def _number_or_range(value: Any, where: _Where, unit: str, minimum: Optional[float] = None,
