@@ -41,6 +41,8 @@ __all__ = ['JointSpace', 'JointSpaceSettings', 'CheckedPlan', 'trajectory_rows',
 
 FloatArray = NDArray[np.float64]
 
+#: How many limit violations a refusal's message names.
+_NAMED_VIOLATIONS = 3
 #: A plan is re-timed by what the limits need and this much more: at the exact scale the
 #: binding joint meets its limit only to rounding, and the re-timed plan is checked again.
 RETIME_MARGIN = 1.01
@@ -313,10 +315,13 @@ class JointSpace:
         between = [] if spline is None else check_limits(spline, limits)
         if at_rows or between:
             self.last_violations = tuple(at_rows + between)
+            # The log line names the first few; last_violations keeps them all.
             parts = [str(v) for v in at_rows] + [
                 f'between the points, as a controller at {settings.controller_rate_hz:g} Hz '
                 f'plays them: {v}' for v in between]
-            message = 'joint plan outside the limits: ' + '; '.join(parts)
+            more = len(parts) - _NAMED_VIOLATIONS
+            message = ('joint plan outside the limits: ' + '; '.join(parts[:_NAMED_VIOLATIONS])
+                       + (f'; and {more} more' if more > 0 else ''))
             try:
                 scale = max(retime(rows, limits, settings.max_time_scale, effort)[1],
                             1.0 if spline is None else
