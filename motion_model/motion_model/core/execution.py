@@ -70,7 +70,8 @@ from .conditions import (check_compatible, demonstrated_final_velocity, draw_con
 from .constraints import ConstraintWarning
 from .errors import ModelError
 from .execution_types import (ExecutorConfig, FinishedNotice, Notice, PhaseNotice, PlanCheck,
-                              PlanNotice, PlanVerdict, PlanView, Setpoint)
+                              PlanNotice, PlanVerdict, PlanView, RefusedNotice, Setpoint,
+                              TargetNotice)
 from .phase_model import PhaseModel
 from .phase_plan import fit_limits, PhasePlan
 from .replanning import Replanner
@@ -81,14 +82,25 @@ from .segmentation.spec import COMPONENTS, FROM_DEMONSTRATIONS
 from .task_model import TaskModel
 
 __all__ = ['ExecutionError', 'ExecutorConfig', 'Setpoint', 'PhaseNotice', 'PlanNotice',
-           'FinishedNotice', 'Notice', 'PlanView', 'PlanVerdict', 'PlanCheck', 'TaskExecutor',
+           'RefusedNotice', 'TargetNotice', 'FinishedNotice', 'Notice', 'PlanView',
+           'PlanVerdict', 'PlanCheck', 'TaskExecutor',
            'check_compatible', 'demonstrated_final_velocity', 'draw_conditions',
            'execution_spec']
 
 FloatArray = NDArray[np.float64]
 _AXIS = {c: i for i, c in enumerate(COMPONENTS)}
-# A target this much older than the 'toss' event is not the new ball's catch point [s].
+# How far the world's catch target and its events ('toss', 'catch', 'drop') may overtake each
+# other (two topics, no order between them) [s]: a target this much older than the 'toss' is
+# not the new ball's catch point, and one this soon after a 'catch' or 'drop', or due this soon
+# after it, is the landed ball's.
 _TARGET_OVERTAKE_S = 0.2
+# After a refused phase start the arm holds at least this long before the next cycle [s]: a
+# cycle refused again at once (a start the arm cannot leave) is tried a few times a second,
+# not at every sample.
+_REFUSED_HOLD_S = 0.25
+# ...and until no ball flies (the next toss needs the ball back in the hand), but no longer
+# than this [s] when no 'catch' or 'drop' says so (an event lost).
+_BALL_WAIT_S = 3.0
 # The shortest phase the executor will plan [s]: a ball arriving sooner is not worth a plan
 # that the arm cannot follow anyway, and T must stay well away from 0.
 _MIN_DURATION_S = 0.05
@@ -109,6 +121,14 @@ def _held_conditions(names: Tuple[str, ...], q: FloatArray, kept: float) -> Floa
         if prefix == 'end' and start is not None:
             out[i] = q[start] + kept * (q[i] - q[start])
     return out
+
+
+def _triple(p: FloatArray) -> Tuple[float, float, float]:
+    return float(p[0]), float(p[1]), float(p[2])
+
+
+def _rounded(p: FloatArray) -> List[float]:
+    return [round(v, 4) for v in p.tolist()]
 
 
 class TaskExecutor:
@@ -378,15 +398,18 @@ class TaskExecutor:
             self._run.pose_heard = True
             self._feed(float(t), p)
 
-    def on_event(self, t: float, name: str) -> None:
+    def on_event(self, t: float, name: str, stamp: Optional[float] = None) -> None:
         """Take a world event ('toss', 'catch', 'drop', ...) for the end criteria.
 
         Parameters
         ----------
         t : float
-            [s].
+            Now [s].
         name : str
             Event name.
+        stamp : float, optional
+            When the world says it happened [s] (default `t`): a 'catch' or 'drop' stamped
+            earlier than it arrives makes the targets for that flight stale from then on.
         """
         state = self._state
         if name == 'toss':
@@ -397,6 +420,9 @@ class TaskExecutor:
         elif name in ('catch', 'drop'):
             state.ball_flying = False
             state.world_target = None
+            state.landed_time = float(t)
+            state.landed_stamp = float(t if stamp is None else min(stamp, t))
+            state.stale_said = False
         if self._run is not None:
             state.events.append(name)
 
@@ -405,7 +431,14 @@ class TaskExecutor:
 
         While the ball flies (after a 'toss' event, before 'catch' or 'drop') a target is the
         point the phase with the ``world`` duration rule must reach: it is kept for that phase's
-        start and replans it when it is running.  Otherwise it replans the running phase.
+        start and replans it when it is running.  Otherwise it replans the running phase;
+        except, in a task with a world-timed phase, a target that arrives within
+        ``_TARGET_OVERTAKE_S`` after a 'catch' or 'drop', or is due no later than that after
+        it: the world's catch target for the ball that just landed, overtaken by the event
+        (two topics), is dropped (a :class:`TargetNotice` with ``stale`` says so, once per
+        landing).  A target that is not finite, or outside the workspace
+        (``workspace_min``..``workspace_max``), is refused: a :class:`TargetNotice` says why,
+        and nothing is planned toward it.
 
         Parameters
         ----------
@@ -423,20 +456,50 @@ class TaskExecutor:
             Whether the running plan changed.
         """
         p = np.asarray(point, dtype=float).reshape(3)
-        if not np.all(np.isfinite(p)):
-            raise ExecutionError(f'target: expected a finite [x, y, z], got {p.tolist()}')
+        refusal = self._outside_workspace(p)
+        if refusal:
+            self._notices.append(TargetNotice(float(t), _triple(p), refusal))
+            return False
+        state = self._state
+        if not state.ball_flying and self._world_phase is not None and (
+                t - state.landed_time <= _TARGET_OVERTAKE_S
+                or (reach_time is not None
+                    and reach_time <= state.landed_stamp + _TARGET_OVERTAKE_S)):
+            if not state.stale_said:
+                state.stale_said = True
+                due = ('' if reach_time is None
+                       else f', due {reach_time - state.landed_stamp:+.3f} s from it')
+                self._notices.append(TargetNotice(
+                    float(t), _triple(p), f'target {_rounded(p)} m came '
+                    f'{t - state.landed_time:.3f} s after the catch or drop{due}: the landed '
+                    "ball's catch point, overtaken by the event: dropped, as the later ones for "
+                    'that ball will be', stale=True))
+            return False
         when = None if reach_time is None or not reach_time > t else float(reach_time)
         running = self.phase
-        if self._state.ball_flying and self._world_phase is not None:
-            self._state.world_target = WorldTarget(p, when)
+        if state.ball_flying and self._world_phase is not None:
+            state.world_target = WorldTarget(p, when)
             if running != self._world_phase:
                 return False
         elif self._world_phase is not None:
-            self._state.recent_target = WorldTarget(p, when)
-            self._state.recent_target_time = float(t)
+            state.recent_target = WorldTarget(p, when)
+            state.recent_target_time = float(t)
         if self._plan is None or self._run is None or not self._run.phase_started:
             return False
         return self._replan_target(self._plan, t, p, when)
+
+    def _outside_workspace(self, p: FloatArray) -> str:
+        """Say why target `p` is refused: not finite, or outside the workspace ('' if it is not)."""
+        if not np.all(np.isfinite(p)):
+            return f'target {p.tolist()} is not finite'
+        low, high = self.config.workspace_min, self.config.workspace_max
+        out = [f'{axis} {v:.4g} {"below" if v < lo else "above"} {lo if v < lo else hi:g}'
+               for axis, v, lo, hi in zip('xyz', p.tolist(), low, high) if not lo <= v <= hi]
+        if not out:
+            return ''
+        box = ', '.join(f'{axis} {lo:g}..{hi:g}' for axis, lo, hi in zip('xyz', low, high))
+        return (f'target {_rounded(p)} m is outside the workspace ({box} m): '
+                + ', '.join(out))
 
     def on_tracking_error(self, t: float, error: ArrayLike) -> bool:
         """Take a tracking error (desired minus actual): above the threshold, replan from the arm.
@@ -585,6 +648,16 @@ class TaskExecutor:
             return      # the machine only moves forward; a late or repeated sample is dropped
         state.fed_time = t
         events, state.events = state.events, []
+        run = self._run
+        if run is not None and run.held_since is not None:
+            # Holding after a refused phase: the next cycle starts on the first sample once the
+            # ball is down, from where the arm is (what happened meanwhile was the lost cycle's).
+            held = t - run.held_since
+            if held < _REFUSED_HOLD_S or (state.ball_flying and held < _BALL_WAIT_S):
+                return
+            run.held_since = None
+            events = []
+            self._machine.reset(phase=self.spec.phases[0].name)
         for output in self._machine.update(t, position, events):
             run = self._run
             if run is None:
@@ -609,20 +682,32 @@ class TaskExecutor:
                          f'({boundary.reason})')
             return
         if boundary.phase == self.spec.phases[-1].name:
-            run.cycles_completed += 1
-            if run.cycles and run.cycles_completed >= run.cycles:
-                self._finish(boundary.time, True, f'{run.cycles_completed} cycle(s) done')
-                return
-            run.cycle += 1
+            self._cycle_done(run, boundary.time)
+
+    def _cycle_done(self, run: Run, t: float) -> None:
+        """Count the cycle; end the run when it was the last one asked for."""
+        run.cycles_completed += 1
+        if run.cycles and run.cycles_completed >= run.cycles:
+            refused = len(run.refusals)
+            self._finish(t, True, f'{run.cycles_completed} cycle(s) done' + (
+                f', {refused} of them ended by a refused phase' if refused else ''))
+            return
+        run.cycle += 1
 
     def _phase_started(self, run: Run, boundary: Boundary) -> None:
-        plan, refused = self._new_plan(boundary)
-        self._plan = plan
+        try:
+            plan, refused = self._new_plan(boundary)
+        except ModelError as error:
+            # Infeasible (e.g. a constraint that no conditions meet): refused like a limit.
+            refused = str(error)
         if refused is not None:
             # Nothing of it is sent: the arm holds where the phase would have started.
-            self._finish(boundary.time, False, f'phase {boundary.phase!r} refused: {refused}',
-                         refused=True)
+            self._plan = None
+            if self._hold is None:
+                self._hold = np.array(boundary.position, dtype=float)
+            self._refused(run, boundary, refused)
             return
+        self._plan = plan
         run.phase_started = True
         self._notices.append(PhaseNotice('start', boundary.phase, self._phase_count,
                                          boundary.time, '', plan.phase.conditions,
@@ -634,6 +719,23 @@ class TaskExecutor:
         self._notices.append(PlanNotice(boundary.phase, 'start', boundary.time, far,
                                         self._plan_message))
 
+    def _refused(self, run: Run, boundary: Boundary, reason: str) -> None:
+        """A phase start was refused: a single-phase run ends, a whole-task run goes on.
+
+        The cycle counts as done (its ball lost); the arm holds the last setpoint until the
+        next cycle starts (see :meth:`_feed`).
+        """
+        message = f'phase {boundary.phase!r} refused: {reason}'
+        if run.single_phase is not None:
+            self._finish(boundary.time, False, message, refused=True)
+            return
+        run.refusals.append(f'cycle {run.cycle + 1}, {boundary.phase}: {reason}')
+        run.phase_started = False
+        self._notices.append(RefusedNotice(boundary.phase, boundary.time, run.cycle, reason))
+        self._cycle_done(run, boundary.time)
+        if self._run is run:
+            run.held_since = boundary.time
+
     def _finish(self, t: float, success: bool, message: str, safe_stop: bool = False,
                 refused: bool = False) -> None:
         run = self._run
@@ -642,7 +744,8 @@ class TaskExecutor:
         if self._plan is not None:
             self._hold = self._plan.positions[max(self._plan.sent, 0)].copy()
         self._notices.append(FinishedNotice(t, success, message, run.cycles_completed,
-                                            run.replans, safe_stop, refused))
+                                            run.replans, safe_stop, refused,
+                                            tuple(run.refusals)))
         self._run = None
         self._plan = None
 

@@ -17,10 +17,13 @@ from .conditions import ExecutionError
 from .limits import Limits
 from .replanning import DEFAULT_REPLAN_MODE, REPLAN_MODES
 
-__all__ = ['ExecutorConfig', 'Setpoint', 'PhaseNotice', 'PlanNotice', 'FinishedNotice',
-           'Notice', 'PlanView', 'PlanVerdict', 'PlanCheck']
+__all__ = ['ExecutorConfig', 'Setpoint', 'PhaseNotice', 'PlanNotice', 'RefusedNotice',
+           'TargetNotice', 'FinishedNotice', 'Notice', 'PlanView', 'PlanVerdict', 'PlanCheck']
 
 FloatArray = NDArray[np.float64]
+# The corners of no workspace.
+_NO_MIN = (-math.inf, -math.inf, -math.inf)
+_NO_MAX = (math.inf, math.inf, math.inf)
 
 
 @dataclass(frozen=True)
@@ -78,6 +81,11 @@ class ExecutorConfig:
         of its phase at most this many times longer (>= 1), before it is refused.  Not in the
         phase whose end the world sets: there a replan keeps the largest share of its change
         that meets the limits (see :func:`~motion_model.core.phase_plan.fit_limits`).
+    workspace_min, workspace_max : tuple of 3 floats
+        The corners ``[x, y, z]`` [m] of the box a target must lie in (faces included), in the
+        frame of the positions; a target outside it is refused and nothing is planned toward
+        it (:meth:`TaskExecutor.on_target <motion_model.core.execution.TaskExecutor.on_target>`).
+        ``-inf`` / ``inf``: no bound on that axis (the default: no workspace).
     """
 
     rate_hz: float = 200.0
@@ -96,6 +104,8 @@ class ExecutorConfig:
     max_velocity: float = 0.0
     max_acceleration: float = 0.0
     max_time_scale: float = 4.0
+    workspace_min: Tuple[float, float, float] = _NO_MIN
+    workspace_max: Tuple[float, float, float] = _NO_MAX
 
     @property
     def limits(self) -> Optional[Limits]:
@@ -137,9 +147,30 @@ class ExecutorConfig:
             raise ExecutionError(f'tracking_error_stop_m ({self.tracking_error_stop_m:g} m) must '
                                  f'be 0 (off) or above tracking_error_threshold_m '
                                  f'({self.tracking_error_threshold_m:g} m)')
+        for name in ('workspace_min', 'workspace_max'):
+            # Stored as floats: a ROS parameter hands over a list (an array.array of doubles).
+            object.__setattr__(self, name, _corner(name, getattr(self, name)))
+        low, high = self.workspace_min, self.workspace_max
+        if any(a > b or a == math.inf or b == -math.inf for a, b in zip(low, high)):
+            raise ExecutionError(f'workspace_min {list(low)} must not exceed workspace_max '
+                                 f'{list(high)} on any axis (and is finite or -inf, '
+                                 'workspace_max finite or inf)')
         if self.replan_mode not in REPLAN_MODES:
             raise ExecutionError(f'replan_mode must be one of {", ".join(REPLAN_MODES)}, got '
                                  f'{self.replan_mode!r}')
+
+
+def _corner(name: str, value: object) -> Tuple[float, float, float]:
+    """Return a workspace corner as 3 floats; ExecutionError naming `name` if it is not."""
+    try:
+        values = tuple(value)  # type: ignore[call-overload]
+    except TypeError:
+        values = ()
+    if len(values) != 3 or any(isinstance(v, bool) or not isinstance(v, (int, float))
+                               or math.isnan(v) for v in values):
+        raise ExecutionError(f'{name} must be 3 numbers [x, y, z] [m] (-inf / inf: no bound), '
+                             f'got {value!r}')
+    return float(values[0]), float(values[1]), float(values[2])
 
 
 class Setpoint(NamedTuple):
@@ -218,6 +249,34 @@ class PlanNotice(NamedTuple):
     message: str = ''
 
 
+class RefusedNotice(NamedTuple):
+    """A phase of a whole-task run could not start: its plan was refused, the run goes on.
+
+    Nothing of the phase was sent; the arm holds the last setpoint (:attr:`TaskExecutor.hold
+    <motion_model.core.execution.TaskExecutor.hold>`), the cycle counts as done (its ball lost),
+    and the next cycle starts from where the arm is once no ball flies.
+    """
+
+    phase: str
+    time: float
+    #: The cycle it belonged to (0-based).
+    cycle: int
+    #: Why: the limit, the joint, or what else made the plan infeasible.
+    reason: str
+
+
+class TargetNotice(NamedTuple):
+    """A target was refused, or dropped as stale: nothing was planned toward it."""
+
+    time: float
+    #: The target as given, ``[x, y, z]`` [m].
+    point: Tuple[float, float, float]
+    reason: str
+    #: False: refused (outside the workspace, or not finite).  True: the world's catch target
+    #: for a ball that already landed, overtaken by the event (said once per landing).
+    stale: bool = False
+
+
 class FinishedNotice(NamedTuple):
     """The run ended: all cycles done, the single phase done, or stopped."""
 
@@ -229,11 +288,14 @@ class FinishedNotice(NamedTuple):
     #: Stopped by the executor itself (the arm's pose silent, or a sustained tracking error):
     #: the arm holds the last setpoint with zero velocity.
     safe_stop: bool = False
-    #: A phase start the plan check refused (a limit): nothing of that phase was sent.
+    #: A single-phase run whose phase the plan check refused (a limit): nothing was sent.
     refused: bool = False
+    #: The phase starts refused in a whole-task run (which went on), each as
+    #: ``'cycle <n>, <phase>: <reason>'`` (n 1-based).
+    refusals: Tuple[str, ...] = ()
 
 
-Notice = Union[PhaseNotice, PlanNotice, FinishedNotice]
+Notice = Union[PhaseNotice, PlanNotice, RefusedNotice, TargetNotice, FinishedNotice]
 
 
 class PlanView(NamedTuple):

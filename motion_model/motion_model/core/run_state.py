@@ -26,6 +26,10 @@ class Run:
     phase_started: bool = False
     pose_heard: bool = False            # an arm pose arrived during the run: silence counts
     error_above_since: Optional[float] = None   # the tracking error above the stop since [s]
+    # A phase start refused: 'cycle <n>, <phase>: <reason>' each, and since when [s] the arm
+    # holds before the next cycle starts (None: not holding).
+    refusals: List[str] = field(default_factory=list)
+    held_since: Optional[float] = None
 
 
 @dataclass
@@ -50,4 +54,9 @@ class InputState:
     # catch point can overtake the 'toss' event that makes it one (two topics, no order).
     recent_target: Optional[WorldTarget] = None
     recent_target_time: float = -math.inf
+    # The last catch or drop: when it was taken [s], and when the world says it happened [s]
+    # (its stamp; the time taken without one). A target for that flight can arrive after it.
+    landed_time: float = -math.inf
+    landed_stamp: float = -math.inf
+    stale_said: bool = False            # a stale target since the landing was reported
     last_tracking_replan: float = -math.inf

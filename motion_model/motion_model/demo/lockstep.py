@@ -33,7 +33,10 @@ from motion_model.nodes.juggling_world import JugglingWorldNode
 from motion_model.nodes.trajectory_server import TrajectoryServerNode
 import rclpy
 from rclpy.executors import ShutdownException, SingleThreadedExecutor, TimeoutException
+from rclpy.event_handler import EventHandler
+from rclpy.node import Node
 from rclpy.parameter import Parameter
+from rclpy.time import Time
 from rosgraph_msgs.msg import Clock
 
 __all__ = ['LockstepLoop', 'LockstepError', 'node_parameters', 'main']
@@ -70,6 +73,18 @@ def node_parameters(name: str, config_dir: pathlib.Path,
     values.update(overrides or {})
     values['use_sim_time'] = True
     return [Parameter(key, value=value) for key, value in values.items()]
+
+
+def _drop_qos_event_handlers(node: Node) -> None:
+    """Take the QoS event handlers of `node`'s publishers and subscriptions off its executor.
+
+    rclpy gives every publisher and subscription handlers that warn of an incompatible QoS (or
+    type); each is one more waitable in every wait set the executor builds, 74 of them in the
+    loop's wait set, and a third of its cost.  In one process the loop's QoS are known to match.
+    """
+    for waitable in list(node.waitables):
+        if isinstance(waitable, EventHandler):
+            node.remove_waitable(waitable)
 
 
 class LockstepLoop:
@@ -109,6 +124,7 @@ class LockstepLoop:
                 parameter_overrides=[Parameter('use_sim_time', value=True)])
             self.nodes.append(self._monitor_node)
             self.recorder = Recorder(self._monitor_node, mode)
+            self._clocks = [self._monitor_node.get_clock()]
             for name in NODES:
                 # No parameter services: nobody outside sets them, and each of their six
                 # services would be one more entity in every wait set of the drain.
@@ -116,17 +132,30 @@ class LockstepLoop:
                                      parameter_overrides=node_parameters(
                                          name, config_dir, overrides.get(name)))
                 self.nodes.append(node)
+                self._clocks.append(node.get_clock())
+            for node in self.nodes:
+                _drop_qos_event_handlers(node)
             for node in (self._clock_node, *self.nodes):
                 self.executor.add_node(node)
         except BaseException:
             self.close()
             raise
-        self._publish_clock()
-        self.drain()
-
-    def _publish_clock(self) -> None:
+        # Once on /clock (a late subscriber of the time sees it), from then on set directly.
         self._clock_msg.clock.sec, self._clock_msg.clock.nanosec = divmod(self.now_ns, 10 ** 9)
         self._clock_pub.publish(self._clock_msg)
+        self._set_clocks()
+        self.drain()
+
+    def _set_clocks(self) -> None:
+        """Set every node's clock to the simulated time.
+
+        What each node's time source does with a /clock message, without the message: on the
+        executor, each of the five nodes' /clock callbacks at every step cost as much as the
+        loop's own callbacks.
+        """
+        now = Time(nanoseconds=self.now_ns)
+        for clock in self._clocks:
+            clock.set_ros_time_override(now)
 
     def drain(self) -> int:
         """Run every ready callback until none is; return how many ran."""
@@ -153,7 +182,7 @@ class LockstepLoop:
         wait = self._next_deadline_ns()
         if wait > 0:
             self.now_ns += wait
-            self._publish_clock()
+            self._set_clocks()
         self.drain()
 
     @property

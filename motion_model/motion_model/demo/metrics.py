@@ -295,6 +295,9 @@ class RunSummary:
         Replans over the run.
     shape_distance : float
         Mean shape distance over every executed phase with a template [m].
+    refusals : tuple of str
+        The phase starts the server refused (the run went on with the next cycle), as it
+        reports them: ``'cycle <n>, <phase>: <why>'``.
 
     """
 
@@ -306,10 +309,11 @@ class RunSummary:
     tracking_rms: float
     replans: int
     shape_distance: float
+    refusals: Tuple[str, ...] = ()
 
 
 def summarize(log: RunLog, metrics: Sequence[CycleMetrics], cycles: int,
-              replans: Optional[int] = None) -> RunSummary:
+              replans: Optional[int] = None, refusals: Sequence[str] = ()) -> RunSummary:
     """
     Sum a run up.
 
@@ -323,6 +327,8 @@ def summarize(log: RunLog, metrics: Sequence[CycleMetrics], cycles: int,
         Cycles asked for (the denominators of the summary).
     replans : int, optional
         Replans reported by the server; default the replans observed in the log.
+    refusals : sequence of str
+        The phase starts the server reported refused (its result's ``refusals``).
 
     Returns
     -------
@@ -341,7 +347,8 @@ def summarize(log: RunLog, metrics: Sequence[CycleMetrics], cycles: int,
         cycles=cycles, completed=len(metrics), catches=sum(m.caught for m in metrics),
         tosses=sum(m.tossed for m in metrics), drops=sum(m.dropped for m in metrics),
         tracking_rms=float(np.sqrt(np.mean(norms ** 2))) if norms.size else math.nan,
-        replans=int(replans), shape_distance=float(np.mean(shapes)) if shapes else math.nan)
+        replans=int(replans), shape_distance=float(np.mean(shapes)) if shapes else math.nan,
+        refusals=tuple(str(r) for r in refusals))
 
 
 _AXES = {'x': 0, 'z': 1}

@@ -12,8 +12,8 @@ from motion_model.demo.metrics import (CatchCheck, CycleMetrics, QualityTargets,
                                        RELEASE_SPEED_TOLERANCE, ReleaseSpeedCheck, RunSummary,
                                        SHAPE_RATIO, ShapeCheck)
 
-__all__ = ['summary_line', 'cycle_line', 'target_lines', 'release_speed_line', 'catch_line',
-           'shape_line']
+__all__ = ['summary_line', 'refusal_line', 'cycle_line', 'target_lines', 'release_speed_line',
+           'catch_line', 'shape_line']
 
 
 def summary_line(summary: RunSummary) -> str:
@@ -27,6 +27,19 @@ def summary_line(summary: RunSummary) -> str:
     return (f'demo: catches {summary.catches}/{summary.cycles}, tosses {summary.tosses}/'
             f'{summary.cycles}, tracking rms {summary.tracking_rms * 1e3:.1f} mm, replans '
             f'{summary.replans}, shape distance {summary.shape_distance * 1e3:.1f} mm')
+
+
+def refusal_line(summary: RunSummary) -> str:
+    """
+    Return the line of the phase starts the server refused (the run went on without them).
+
+    For example ``refused phases: 2 (cycle 3, catch: joint 'shoulder' speed 11.5 rad/s beyond
+    its limit 10 rad/s; cycle 9, catch: ...)``, or ``refused phases: 0``.
+
+    """
+    if not summary.refusals:
+        return 'refused phases: 0'
+    return f'refused phases: {len(summary.refusals)} ({"; ".join(summary.refusals)})'
 
 
 def cycle_line(metrics: CycleMetrics, cycles: int, phase_order: Sequence[str]) -> str:

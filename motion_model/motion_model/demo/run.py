@@ -12,7 +12,9 @@
    durations drawn from the demonstrations, records what it reports from a node of its own
    (:mod:`motion_model.demo.monitor`), prints a line per cycle, a line per quality target
    (:func:`motion_model.demo.metrics.quality_targets`: release speed, catch x, shape distance,
-   each with its target and ``met`` or ``NOT met``), and a summary whose last line reads
+   each with its target and ``met`` or ``NOT met``), the phase starts the server refused
+   (`refused phases: 0`, or their count and reasons: a refused phase costs its cycle's ball,
+   the server goes on with the next cycle), and a summary whose last line reads
    `demo: catches 19/20, tosses 20/20, tracking rms 4.1 mm, replans 37, shape distance 2.3 mm`.
 4. Writes out/demo_trajectories.png (the robot's paths over the demonstrations, like the paper's
    Fig. 3) and out/demo_juggling.gif.
@@ -39,7 +41,7 @@ from motion_model.demo import loop_config, pictures
 from motion_model.demo.metrics import (cycle_metrics, demonstrated_catch_range, quality_targets,
                                        summarize)
 from motion_model.demo.processes import cpu_seconds, NodeProcess
-from motion_model.demo.report_text import cycle_line, summary_line, target_lines
+from motion_model.demo.report_text import cycle_line, refusal_line, summary_line, target_lines
 from motion_model.demo.run_log import longest_gaps, save_log
 from motion_model.demo.shape import ShapeTemplate
 from motion_model.training.pipeline import load_recordings
@@ -201,8 +203,13 @@ def _print_cycles(recorder: Recorder, args: argparse.Namespace, phase_order: Tup
                   templates: Dict[str, ShapeTemplate], printed: int) -> int:
     """Print the line of every cycle finished since `printed`; return the new count."""
     starts = [t for t, p, k, _ in recorder.phases if p == phase_order[0] and k == 'start']
-    ends = sum(1 for _, p, k, _ in recorder.phases if p == phase_order[-1] and k == 'end')
-    while printed < min(ends, len(starts)):
+    # A cycle is over when its last phase ends, or when the next one starts (a cycle whose
+    # phase the server refused has no last phase).
+    finished = len(starts) - 1 if starts else 0
+    if starts and any(p == phase_order[-1] and k == 'end' and t >= starts[-1]
+                      for t, p, k, _ in recorder.phases):
+        finished = len(starts)
+    while printed < finished:
         # Only the finished cycle's window: the monitor must stay quick to keep up.
         window = recorder.log(since=starts[printed])
         metrics = cycle_metrics(window, phase_order[0], templates)
@@ -376,7 +383,8 @@ def run_loop(args: argparse.Namespace, out: pathlib.Path, model_path: pathlib.Pa
     metrics = cycle_metrics(log, phase_order[0], templates)
     for m in metrics[printed:]:
         print(cycle_line(m, args.cycles, phase_order))
-    summary = summarize(log, metrics, args.cycles, replans=int(result.replans))
+    summary = summarize(log, metrics, args.cycles, replans=int(result.replans),
+                        refusals=result.refusals)
     t_pictures = time.monotonic()
     if not args.no_pictures and metrics:
         png = out / 'demo_trajectories.png'
@@ -405,6 +413,8 @@ def run_loop(args: argparse.Namespace, out: pathlib.Path, model_path: pathlib.Pa
     status = 'success' if result.success else 'FAILED'
     print(f'server: {status}: {result.message}; {result.cycles_completed} cycles completed; '
           f'run {run_time:.1f} s, total {time.monotonic() - started:.1f} s')
+    # A refused phase costs its cycle's ball, not the run: the server went on (exit 0).
+    print(refusal_line(summary))
     print(summary_line(summary))
     if not result.success:
         print(f'demo: the server did not complete the run: {result.message}', file=sys.stderr)

@@ -6,7 +6,7 @@ import dataclasses
 import math
 
 from diagnostic_msgs.msg import DiagnosticStatus
-from motion_model.core.execution import FinishedNotice
+from motion_model.core.execution import FinishedNotice, RefusedNotice, TargetNotice
 from motion_model.nodes._common import diagnostic_values
 
 __all__ = ['ServerStats']
@@ -21,7 +21,12 @@ class ServerStats:
     reported_at: float = -math.inf      # when that was [executor s]
     tick_overruns: int = 0              # ticks that came more than a period late
     last_tick: float = math.inf         # [executor s]; inf: the tick was stopped
-    limit_refusals: int = 0             # plans the joint limits refused (none of them sent)
+    limit_refusals: int = 0             # plans the limits refused (none of them sent)
+    phases_refused: int = 0             # phase starts refused in whole-task runs (which went on)
+    last_refusal: str = ''
+    targets_refused: int = 0            # outside the workspace, or not finite
+    last_target_refusal: str = ''
+    stale_targets: int = 0              # landings the world's catch target came after
     safe_stops: int = 0
     last_safe_stop: str = ''
     last_result: str = ''
@@ -31,6 +36,20 @@ class ServerStats:
         if t - self.last_tick > 2.0 * period_s:
             self.tick_overruns += 1
         self.last_tick = t
+
+    def refused(self, notice: RefusedNotice) -> None:
+        """Count a phase start refused in a run that goes on (a limit, for the counts too)."""
+        self.phases_refused += 1
+        self.limit_refusals += 1
+        self.last_refusal = f'{notice.phase}: {notice.reason}'
+
+    def target(self, notice: TargetNotice) -> None:
+        """Count a target refused, or dropped as stale."""
+        if notice.stale:
+            self.stale_targets += 1
+        else:
+            self.targets_refused += 1
+            self.last_target_refusal = notice.reason
 
     def finished(self, notice: FinishedNotice) -> None:
         """Count a run's end."""
@@ -88,6 +107,9 @@ class ServerStats:
             model_file=model_file or '', running=running, phase=phase or '',
             cycle=cycle if running else 0, run=run, replans_per_s=f'{rate:.2f}',
             replans=self.replans, tick_overruns=self.tick_overruns,
-            limit_refusals=self.limit_refusals, safe_stops=self.safe_stops,
+            limit_refusals=self.limit_refusals, phases_refused=self.phases_refused,
+            last_refusal=self.last_refusal, targets_refused=self.targets_refused,
+            last_target_refusal=self.last_target_refusal, stale_targets=self.stale_targets,
+            safe_stops=self.safe_stops,
             last_safe_stop=self.last_safe_stop, last_result=self.last_result)
         return entry

@@ -9,6 +9,7 @@ run's :class:`~motion_model.core.execution.FinishedNotice`.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 import dataclasses
 from typing import Any, Protocol
 
@@ -68,6 +69,38 @@ class RunHost(Protocol):
         """Run the tick only while a run waits or runs."""
 
 
+class _DeferredActionServer(ActionServer):
+    """An ActionServer whose goal runs without a coroutine waiting in the executor.
+
+    rclpy runs a goal's execute callback as a Task that stays pending until the callback
+    returns, and rclpy's EventsExecutor (Jazzy, Kilted) resumes a pending Task without pause: a
+    whole core for the length of a goal, whatever the coroutine awaits.  Here the accepted goal's
+    ``execute()`` (rclpy's default accepted callback: the goal goes to EXECUTING) calls
+    `on_execute` instead of scheduling anything; :meth:`finish` schedules the execute callback
+    once the result is known, which ends the goal and returns its result at once.
+    """
+
+    def __init__(self, node: Node, action_type: Any, name: str,
+                 on_execute: Callable[[Any], None], **kwargs: Any) -> None:
+        self._on_execute = on_execute
+        super().__init__(node, action_type, name, self._not_finished, **kwargs)
+
+    def notify_execute(self, goal_handle: Any, execute_callback: Any) -> None:
+        """Hand a goal that ``execute()`` started to `on_execute`; see :meth:`finish`."""
+        if execute_callback is None:
+            self._on_execute(goal_handle)
+        else:
+            super().notify_execute(goal_handle, execute_callback)
+
+    def finish(self, goal_handle: Any, execute_callback: Callable[[Any], Any]) -> None:
+        """Run `execute_callback` (it ends the goal and returns its result) in the next spin."""
+        super().notify_execute(goal_handle, execute_callback)
+
+    def _not_finished(self, goal_handle: Any) -> Any:
+        # Only a goal started with an explicit callback comes here, and none is.
+        raise RuntimeError('execute_task: a goal was executed without its run')
+
+
 class Runs:
     """The runs of a server node, its `~/execute_task` action, and how a run stops.
 
@@ -89,8 +122,8 @@ class Runs:
         self.waiting: Run | None = None     # asked for, not started: no arm yet
         self.goal: Run | None = None        # the run serving the execute_task goal
         self._goal_accepted = False         # accepted, its execute callback not yet running
-        self._action = ActionServer(
-            node, ExecuteTask, '~/execute_task', self._execute,
+        self._action = _DeferredActionServer(
+            node, ExecuteTask, '~/execute_task', self._on_execute,
             goal_callback=self._on_goal, cancel_callback=lambda _: CancelResponse.ACCEPT)
 
     def new(self, phase: str | None, cycles: int, goal: Any = None,
@@ -196,20 +229,27 @@ class Runs:
         self._goal_accepted = True
         return GoalResponse.ACCEPT
 
-    async def _execute(self, goal_handle: Any) -> Any:
+    def _on_execute(self, goal_handle: Any) -> None:
+        """Start serving a goal that went to EXECUTING: its run is asked for, nothing waits."""
         self._goal_accepted = False
         request = goal_handle.request
         done: Future = Future()
         run = self.new(request.phase or None, max(int(request.cycles), 1), goal_handle, done)
         self.goal = run
-        try:
-            self.request(run)
-            notice: FinishedNotice = await done
-        finally:
-            self.goal = None
+        # A Future without an executor calls this at once, from set_result (finished(), a
+        # cancel, a run that could not start).
+        done.add_done_callback(lambda _: self._action.finish(goal_handle, self._result))
+        self.request(run)
+
+    def _result(self, goal_handle: Any) -> Any:
+        """End the goal with its run's result (the execute callback, run once at the end)."""
+        run, self.goal = self.goal, None
+        notice: FinishedNotice = run.done.result()
         result = ExecuteTask.Result(success=notice.success, message=notice.message,
                                     cycles_completed=notice.cycles_completed,
-                                    replans=notice.replans)
+                                    replans=notice.replans,
+                                    phases_refused=len(notice.refusals),
+                                    refusals=list(notice.refusals))
         if goal_handle.is_cancel_requested:
             goal_handle.canceled()
         elif notice.success:

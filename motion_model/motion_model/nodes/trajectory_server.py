@@ -26,7 +26,8 @@ from geometry_msgs.msg import PointStamped, PoseStamped, Vector3Stamped
 from motion_model import robot
 from motion_model.core.errors import ModelError
 from motion_model.core.execution import (ExecutionError, ExecutorConfig, FinishedNotice,
-                                         PhaseNotice, PlanNotice, TaskExecutor)
+                                         PhaseNotice, PlanNotice, RefusedNotice, TargetNotice,
+                                         TaskExecutor)
 from motion_model.core.segmentation import TaskSpec
 from motion_model.nodes._common import chosen, declare_parameters, default_task_file, fed
 from motion_model.nodes._common import point_to_array, pose_to_array, RELIABLE, run_node
@@ -303,11 +304,8 @@ class TrajectoryServerNode(LifecycleNode):
         executor = self.task_executor
         if executor is None or not self._in_frame(msg, 'target'):
             return
-        point = point_to_array(msg)
-        if not np.all(np.isfinite(point)):
-            self.get_logger().warning(f'target {point.tolist()} is not finite: ignored')
-            return
-        executor.on_target(self.now(), point, self._epoch.time_of(msg.header.stamp))
+        # The executor refuses one outside the workspace or not finite (a TargetNotice).
+        executor.on_target(self.now(), point_to_array(msg), self._epoch.time_of(msg.header.stamp))
         self.handle_notices(executor)
 
     def _on_tracking_error(self, msg: Vector3Stamped) -> None:
@@ -320,7 +318,7 @@ class TrajectoryServerNode(LifecycleNode):
     def _on_event(self, msg: WorldEvent) -> None:
         executor = self.task_executor
         if executor is not None:
-            executor.on_event(self.now(), msg.name)
+            executor.on_event(self.now(), msg.name, self._epoch.time_of(msg.header.stamp))
 
     def _on_joint_states(self, msg: JointState) -> None:
         joints, executor = self._outputs.joints, self.task_executor
@@ -372,6 +370,20 @@ class TrajectoryServerNode(LifecycleNode):
                     self._outputs.plan(executor)
             elif isinstance(notice, PhaseNotice):
                 self._outputs.phase(notice)
+            elif isinstance(notice, RefusedNotice):
+                self._stats.refused(notice)
+                self.get_logger().warning(
+                    f'cycle {notice.cycle + 1}: phase {notice.phase!r} refused: {notice.reason}; '
+                    f'holding at {_rounded(executor.hold)} m, the ball counts as lost, the next '
+                    'cycle starts from there')
+                self._runs.hold(executor)
+            elif isinstance(notice, TargetNotice):
+                self._stats.target(notice)
+                if notice.stale:
+                    self.get_logger().info(notice.reason)
+                else:
+                    self.get_logger().warning(f'{notice.reason}: refused, nothing planned '
+                                              'toward it', throttle_duration_sec=1.0)
             elif isinstance(notice, FinishedNotice):
                 self._runs.finished(notice)
                 self._stats.finished(notice)
@@ -412,7 +424,7 @@ def main(args: list[str] | None = None) -> None:
     # Not rclpy's EventsExecutor (run_node's default): it re-runs the action's awaiting execute
     # coroutine without pause, a whole core for the length of a goal (10 demo cycles: 19.5 s of
     # CPU in 19.5 s against 9.8 s on the SingleThreadedExecutor, measured side by side).
-    run_node(TrajectoryServerNode, args, executor=SingleThreadedExecutor)
+    run_node(TrajectoryServerNode, args)
 
 
 if __name__ == '__main__':

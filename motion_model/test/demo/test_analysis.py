@@ -6,7 +6,7 @@ import re
 from motion_model.demo.metrics import (cycle_metrics, CycleMetrics, demonstrated_catch_range,
                                        quality_targets, summarize)
 from motion_model.demo.pictures import animate_run, arm_points, plot_trajectories
-from motion_model.demo.report_text import cycle_line, summary_line, target_lines
+from motion_model.demo.report_text import cycle_line, refusal_line, summary_line, target_lines
 from motion_model.demo.run_log import (AnalysisError, EventMark, load_log, longest_gaps,
                                        PhaseMark, RunLog, save_log, series)
 from motion_model.demo.shape import cut_at_end, ShapeTemplate
@@ -128,6 +128,21 @@ def test_cycle_metrics_and_summary_line():
                            '0.50 0.50 0.50 0.50 s (ended by pos/pos/pos/pos), tracking rms '
                            '4.0 mm'), text
     assert '1 stray toss(es)' in cycle_line(first, 20, PHASES)
+
+
+def test_the_refused_phases_get_a_line_of_their_own():
+    log = _synthetic_run()
+    metrics = cycle_metrics(log, 'toss')
+    assert refusal_line(summarize(log, metrics, cycles=3)) == 'refused phases: 0'
+    refusals = ["cycle 3, catch: joint 'shoulder' speed 11.5 rad/s beyond its limit 10 rad/s",
+                'cycle 9, toss: cannot meet the limits']
+    summary = summarize(log, metrics, cycles=3, refusals=refusals)
+    assert summary.refusals == tuple(refusals)
+    assert refusal_line(summary) == (
+        "refused phases: 2 (cycle 3, catch: joint 'shoulder' speed 11.5 rad/s beyond its limit "
+        '10 rad/s; cycle 9, toss: cannot meet the limits)')
+    # The last line stays as it was.
+    assert summary_line(summary) == summary_line(summarize(log, metrics, cycles=3))
 
 
 def test_a_release_from_a_still_hand_is_no_toss():

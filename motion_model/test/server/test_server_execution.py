@@ -699,3 +699,234 @@ def test_in_the_world_timed_phase_a_replan_is_refused_not_re_timed(model, spec):
 def test_a_negative_lead_is_refused():
     with pytest.raises(ExecutionError, match='handoff_lead_s'):
         ExecutorConfig(handoff_lead_s=-0.01)
+
+
+# -- degrade, never stop: a refused phase start ---------------------------------------------------
+def _refusing(phase, reason, times=1):
+    """Return a plan check refusing the first `times` fresh plans of `phase` (every one: None)."""
+    from motion_model.core.execution import PlanVerdict
+
+    refused = []
+
+    def check(view):
+        if view.phase == phase and view.handoff == 0 and (times is None or len(refused) < times):
+            refused.append(view.phase)
+            return PlanVerdict(False, 1.0, reason)
+        return PlanVerdict(True)
+    return check, refused
+
+
+def test_a_refused_phase_start_holds_and_the_run_goes_on_with_the_next_cycle(model, spec):
+    from motion_model.core.execution import RefusedNotice
+
+    reason = "joint 'shoulder': speed 11.5 rad/s beyond its limit 10 rad/s"
+    ex = make(model, spec)
+    check, refused = _refusing('catch', reason)
+    ex.set_plan_check(check)
+    ex.start(0.0, cycles=2)
+    t, notices = run_until(ex, 0.0, lambda e, n: any(isinstance(x, RefusedNotice) for x in n))
+    refusal = notices[-1]
+    assert refusal == RefusedNotice('catch', refusal.time, 0, reason)
+    # Nothing of the catch started; the arm holds the last setpoint of 'down', still.
+    assert [(n.kind, n.phase) for n in notices if isinstance(n, PhaseNotice)] == [
+        ('start', 'toss'), ('end', 'toss'), ('start', 'down'), ('end', 'down')]
+    assert ex.running and ex.phase is None and ex.plan() is None
+    hold = ex.hold.copy()
+    held = [ex.step(t + k * DT) for k in range(1, 20)]
+    assert all(s.phase == '' and not s.velocity.any() for s in held)
+    assert all(np.array_equal(s.position, hold) for s in held)
+    # The next cycle starts from where the arm is, and runs every phase.
+    t, notices = run_until(ex, t + 20 * DT, finished)
+    starts = [n for n in notices if isinstance(n, PhaseNotice) and n.kind == 'start']
+    assert [n.phase for n in starts] == list(spec.phase_names)
+    assert starts[0].time >= refusal.time + 0.25
+    toss = dict(zip(starts[0].condition_names, starts[0].conditions))
+    assert (toss['start.x'], toss['start.z']) == pytest.approx((hold[0], hold[2]))
+    done = notices[-1]
+    assert isinstance(done, FinishedNotice) and done.success and not done.refused
+    assert done.cycles_completed == 2
+    assert done.refusals == (f'cycle 1, catch: {reason}',)
+    assert done.message == '2 cycle(s) done, 1 of them ended by a refused phase'
+    assert refused == ['catch']
+
+
+def test_after_a_refused_phase_the_next_cycle_waits_for_the_ball(model, spec):
+    from motion_model.core.execution import RefusedNotice
+
+    ex = make(model, spec)
+    ex.set_plan_check(_refusing('catch', 'too fast')[0])
+    ex.start(0.0, cycles=2)
+    t, _ = run_until(ex, 0.0, phase_started('down'))
+    ex.on_event(t, 'toss')
+    t, _ = run_until(ex, t, lambda e, n: any(isinstance(x, RefusedNotice) for x in n))
+    # The ball still flies: no toss before it is down ('drop'), however long the hold.
+    notices = []
+    t_drop = t + 1.0
+    while t < t_drop:
+        ex.step(t)
+        notices += ex.drain()
+        t += DT
+    assert ex.phase is None and not any(isinstance(n, PhaseNotice) for n in notices)
+    ex.on_event(t, 'drop')
+    _, notices = run_until(ex, t, phase_started('toss'), max_s=0.1)
+    assert notices[-1].time >= t_drop
+
+
+def test_a_start_refused_every_time_is_tried_a_few_times_a_second_not_at_every_sample(
+        model, spec):
+    from motion_model.core.execution import RefusedNotice
+
+    ex = make(model, spec)
+    check, refused = _refusing('toss', 'unreachable', times=None)
+    ex.set_plan_check(check)
+    ex.start(0.0, cycles=0)
+    t, notices = 0.0, []
+    while t < 2.0:
+        ex.step(t)
+        notices += ex.drain()
+        t += DT
+    refusals = [n for n in notices if isinstance(n, RefusedNotice)]
+    assert 5 <= len(refusals) <= 9 and ex.running
+    assert all(b.time - a.time >= 0.25 - 1e-9 for a, b in zip(refusals, refusals[1:]))
+    assert not any(isinstance(n, PhaseNotice) for n in notices)
+    ex.stop(t)
+    done = ex.drain()[-1]
+    assert len(done.refusals) == len(refusals) and done.refusals[0] == 'cycle 1, toss: unreachable'
+
+
+def test_an_infeasible_plan_is_refused_like_a_limit(model, spec):
+    from motion_model.core.execution import RefusedNotice
+
+    from motion_model.core.execution import PlanVerdict
+
+    def check(view):
+        if view.phase == 'down':
+            raise ExecutionError('no conditions meet the constraint')
+        return PlanVerdict(True)
+
+    ex = make(model, spec)
+    ex.set_plan_check(check)
+    ex.start(0.0, cycles=1)
+    _, notices = run_until(ex, 0.0, finished)
+    refusal, = [n for n in notices if isinstance(n, RefusedNotice)]
+    assert refusal.phase == 'down' and refusal.reason == 'no conditions meet the constraint'
+    assert notices[-1].success and notices[-1].cycles_completed == 1
+
+
+# -- the world's catch target overtaken by its catch event ----------------------------------------
+def _in_return(model, spec):
+    """Run a cycle to its catch with the world's target; return executor, catch time, point."""
+    ex = make(model, spec)
+    ex.start(0.0, cycles=2)
+    t, _ = run_until(ex, 0.0, phase_started('down'))
+    ex.on_event(t, 'toss')
+    point = np.array([0.43, 0.0, -0.14])
+    reach = t + 0.7
+    ex.on_target(t, point, reach_time=reach)
+    t, _ = run_until(ex, t, phase_started('catch'))
+    while t < reach - 0.02:
+        ex.on_target(t, point, reach_time=reach)
+        ex.step(t)
+        ex.drain()
+        t += DT
+    ex.on_event(t, 'catch', stamp=t - 0.002)
+    t, _ = run_until(ex, t, phase_started('return'))
+    return ex, t, point, reach
+
+
+def test_a_catch_target_that_comes_after_the_catch_does_not_replan_the_return(model, spec):
+    from motion_model.core.execution import TargetNotice
+
+    ex, t, point, reach = _in_return(model, spec)
+    home = ex.plan().positions[-1].copy()
+    ex.drain()
+    # The world's last target, sent before the catch, handled after it (the race).
+    assert not ex.on_target(t + DT, point, reach_time=reach)
+    assert not ex.on_target(t + 2 * DT, point + [0.001, 0.0, 0.0], reach_time=reach)
+    assert_allclose(ex.plan().positions[-1], home)
+    notice, = ex.drain()      # said once
+    assert isinstance(notice, TargetNotice) and notice.stale
+    assert 'after the catch or drop' in notice.reason and 'dropped' in notice.reason
+    # A late one, behind a long queue, due before the catch: the world's too.
+    assert not ex.on_target(t + 0.5, point, reach_time=reach - 0.3)
+    assert ex.drain() == [] and ex.replans == 0
+    # A target for the return itself still replans it.
+    assert ex.on_target(t + 0.3, home + [0.02, 0.0, 0.0])
+    assert_allclose(ex.plan().positions[-1], home + [0.02, 0.0, 0.0])
+
+
+def test_the_race_replayed_in_the_closed_loop_never_retargets_the_return(model, spec):
+    """Every target the world sends reaches the executor up to 40 ms late, the events at once."""
+    delay = 0.04
+    for seed in range(3):
+        ex, t, point, reach = _in_return(model, spec)
+        rng = np.random.default_rng(seed)
+        home = ex.plan().positions[-1].copy()
+        late = [(t + rng.uniform(0.0, delay), point + rng.normal(0.0, 0.002, 3), reach)
+                for _ in range(8)]
+        for when, p, due in sorted(late, key=lambda x: x[0]):
+            while t < when:
+                ex.step(t)
+                ex.drain()
+                t += DT
+            ex.on_target(t, p, reach_time=due)
+        assert_allclose(ex.plan().positions[-1], home)
+        assert ex.replans == 0
+
+
+# -- the workspace ---------------------------------------------------------------------------------
+BOX = {'workspace_min': (0.1, -0.05, -0.45), 'workspace_max': (0.85, 0.05, 0.4)}
+
+
+@pytest.mark.parametrize('point, why', [
+    ((0.9, 0.0, 0.0), 'x 0.9 above 0.85'),
+    ((0.5, 0.0, -0.6), 'z -0.6 below -0.45'),
+    ((0.5, 0.2, 0.0), 'y 0.2 above 0.05'),
+    ((3.0, 0.0, -2.0), 'x 3 above 0.85, z -2 below -0.45'),
+    ((math.nan, 0.0, 0.0), 'is not finite'),
+    ((0.5, 0.0, math.inf), 'is not finite'),
+])
+def test_a_target_outside_the_workspace_is_refused_and_nothing_is_planned(
+        model, timed_spec, point, why):
+    from motion_model.core.execution import TargetNotice
+
+    ex, t, _ = _start_down(model, timed_spec, **BOX)
+    before = copy_plan(ex.plan())
+    ex.drain()
+    assert not ex.on_target(t, np.array(point))
+    notice, = ex.drain()
+    assert isinstance(notice, TargetNotice) and not notice.stale and why in notice.reason
+    if 'finite' not in why:
+        assert 'outside the workspace (x 0.1..0.85, y -0.05..0.05, z -0.45..0.4 m)' in \
+            notice.reason
+    assert np.array_equal(ex.plan().positions, before.positions) and ex.replans == 0
+
+
+def test_a_target_on_the_workspace_edge_is_taken(model, timed_spec):
+    ex, t, _ = _start_down(model, timed_spec, **BOX)
+    edge = np.array([0.85, 0.05, -0.45])
+    assert ex.on_target(t, edge)
+    assert_allclose(ex.plan().positions[-1, [0, 2]], edge[[0, 2]], atol=1e-9)
+    assert not ex.drain()[-1].cause == 'refused'
+
+
+def test_a_catch_target_outside_the_workspace_is_not_planned_to(model, spec):
+    ex = make(model, spec, **BOX)
+    ex.on_event(0.0, 'toss')
+    assert not ex.on_target(0.0, np.array([1.2, 0.0, -0.14]), reach_time=1.0)
+    ex.start(0.05, phase='catch')
+    ex.step(0.05)
+    assert ex.plan().positions[-1, 0] < 0.85
+    ex.on_target(0.06, np.array([0.5, 0.0, -0.14]), reach_time=1.0)
+    assert ex.plan().positions[-1, 0] == pytest.approx(0.5)
+
+
+@pytest.mark.parametrize('corners, match', [
+    ({'workspace_min': (0.0, 0.0)}, 'workspace_min must be 3 numbers'),
+    ({'workspace_max': (1.0, math.nan, 1.0)}, 'workspace_max must be 3 numbers'),
+    ({'workspace_min': (0.0, 0.0, 1.0), 'workspace_max': (1.0, 1.0, 0.5)}, 'must not exceed'),
+    ({'workspace_min': (math.inf, 0.0, 0.0)}, 'must not exceed'),
+])
+def test_a_bad_workspace_is_refused_by_name(corners, match):
+    with pytest.raises(ExecutionError, match=match):
+        ExecutorConfig(**corners)

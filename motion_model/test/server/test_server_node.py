@@ -645,6 +645,53 @@ def test_a_plan_beyond_a_joint_limit_is_re_timed_or_refused_never_sent(
         ros_node.destroy_subscription(hands.sub)
 
 
+def test_a_refused_phase_start_does_not_end_the_run(domain_id, ros_node, tmp_path,
+                                                    model_file):
+    """Every toss is beyond the joints' limits: each cycle's ball is lost, and the run goes on."""
+    from diagnostic_msgs.msg import DiagnosticArray
+    from motion_model import robot
+    from trajectory_msgs.msg import JointTrajectory, MultiDOFJointTrajectory
+
+    urdf = tmp_path / 'slow_arm.urdf'
+    text = robot.planar_arm_urdf().read_text()
+    urdf.write_text(text.replace('velocity="10.0"', 'velocity="0.4"')
+                    .replace('velocity="15.0"', 'velocity="0.4"'))
+    joints = TopicCollector(ros_node, JointTrajectory, 'joint_trajectory')
+    hands = TopicCollector(ros_node, MultiDOFJointTrajectory, 'cartesian_trajectory')
+    diagnostics = TopicCollector(ros_node, DiagnosticArray, '/diagnostics')
+    with server(domain_id, tmp_path, model_file=model_file, robot_description_file=str(urdf),
+                max_time_scale=1.0, diagnostics_period_s=0.2) as proc:
+        client = _discovered(ros_node, proc, publishers=('joint_trajectory', 'phase'),
+                             subscribers=('target',))
+        sent = client.send_goal_async(ExecuteTask.Goal(cycles=2))
+        wait_for(ros_node, sent.done, 10.0, 'the goal response', [proc])
+        result = sent.result().get_result_async()
+        wait_for(ros_node, result.done, 30.0, 'the end of the run', [proc])
+        res = result.result().result
+        assert res.success, res.message
+        assert res.cycles_completed == 2 and res.phases_refused == 2
+        assert res.message == '2 cycle(s) done, 2 of them ended by a refused phase'
+        for cycle, refusal in enumerate(res.refusals, 1):
+            assert refusal.startswith(f'cycle {cycle}, toss: joint ')
+            assert 'limit 0.4 rad/s' in refusal
+        # The arm was told to hold, and sent nothing else.
+        wait_for(ros_node, lambda: len(hands.messages) >= 2, 5.0, 'the holds', [proc])
+        assert all(len(m.points) == 1 for m in hands.messages) and joints.messages == []
+
+        def refusals_reported():
+            for msg in reversed(diagnostics.messages):
+                for status in msg.status:
+                    if status.name == 'trajectory_server':
+                        return {v.key: v.value for v in status.values}
+            return {}
+        wait_for(ros_node, lambda: refusals_reported().get('phases_refused') == '2', 5.0,
+                 'the refusals on /diagnostics', [proc])
+        assert refusals_reported()['last_refusal'].startswith('toss: joint ')
+        assert "cycle 2: phase 'toss' refused" in proc.output()
+    for collector in (joints, hands, diagnostics):
+        ros_node.destroy_subscription(collector.sub)
+
+
 def test_a_urdf_without_the_tip_link_is_refused_by_name(domain_id, ros_node, tmp_path,
                                                         model_file):
     with server(domain_id, tmp_path, model_file=model_file, tip_link='gripper') as proc:
