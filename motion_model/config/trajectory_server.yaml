@@ -98,6 +98,14 @@
     # beyond (bench/bench_replan.py: up to 200 m/s^2).
     max_velocity: 6.0
     max_acceleration: 120.0
+    # The workspace: the box [x, y, z] [m] in frame_id a target must lie in (faces included); a
+    # target outside it, or not finite, is refused and counted on /diagnostics, and nothing is
+    # planned toward it. -.inf / .inf: no bound on that axis (the node's default: none). This
+    # is the simulated planar arm's juggling box: the demonstrations' points span x 0.31..0.62
+    # m, z -0.30..0.26 m; the arm reaches 0.95 m from its shoulder at the origin; y = 0 in the
+    # x-z plane; nothing below the juggling world's floor (-0.5 m).
+    workspace_min: [0.15, -0.05, -0.45]
+    workspace_max: [0.85, 0.05, 0.4]
     # Also publish the running phase's 95% predictive band (plan -+ t_0.975 std per
     # coordinate, the std at the conditions the phase was planned for) on planned_band_lower
     # and planned_band_upper (nav_msgs/Path, latched, with planned_path), for RViz. Read only.

@@ -123,6 +123,16 @@ def _held_conditions(names: Tuple[str, ...], q: FloatArray, kept: float) -> Floa
     return out
 
 
+def _three(values: ArrayLike) -> Tuple[float, float, float]:
+    """Return ``[x, y, z]`` as floats (ValueError unless there are 3)."""
+    try:
+        x, y, z = values  # type: ignore[misc]
+        return float(x), float(y), float(z)
+    except (TypeError, ValueError):
+        a, b, c = np.asarray(values, dtype=float).reshape(3).tolist()
+        return a, b, c
+
+
 def _triple(p: FloatArray) -> Tuple[float, float, float]:
     return float(p[0]), float(p[1]), float(p[2])
 
@@ -389,9 +399,10 @@ class TaskExecutor:
         position : array_like, shape (3,)
             ``[x, y, z]`` [m].
         """
-        p = np.asarray(position, dtype=float).reshape(3)
-        if not np.all(np.isfinite(p)):
-            raise ExecutionError(f'pose: expected a finite [x, y, z], got {p.tolist()}')
+        x, y, z = _three(position)
+        if not (math.isfinite(x) and math.isfinite(y) and math.isfinite(z)):
+            raise ExecutionError(f'pose: expected a finite [x, y, z], got {[x, y, z]}')
+        p = np.array((x, y, z))
         self._state.pose = p
         self._state.pose_time = float(t)
         if self._run is not None:
@@ -517,13 +528,17 @@ class TaskExecutor:
             Whether the plan was restarted from the actual state, or the run stopped: above
             ``tracking_error_stop_m`` for ``tracking_error_stop_s`` it ends with a safe stop.
         """
-        e = np.asarray(error, dtype=float).reshape(3)
+        run = self._run
+        if run is None:
+            return False
+        components = _three(error)
+        if not all(math.isfinite(c) for c in components):
+            return False
         plan = self._plan
         config = self.config
-        run = self._run
-        if run is None or not np.all(np.isfinite(e)):
-            return False
-        size = float(np.linalg.norm(e if plan is None else e[plan.axes]))
+        # Per sample at the arm's rate, usually below every threshold: in floats, not numpy.
+        size = math.sqrt(sum(c * c for c in components) if plan is None
+                         else sum(components[axis] ** 2 for axis in plan.axes))
         if config.tracking_error_stop_m > 0.0:
             if size <= config.tracking_error_stop_m:
                 run.error_above_since = None
@@ -554,7 +569,7 @@ class TaskExecutor:
             row = min(max(at, 0), now)
             deviation = pose[plan.axes] - plan.positions[row, plan.axes]
         else:
-            deviation = -e[plan.axes]
+            deviation = -np.array(components)[plan.axes]
         self._state.last_tracking_replan = t
         return self._replan(plan, t, 'tracking_error', anchor, deviation, None, None)
 

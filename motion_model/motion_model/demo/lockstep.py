@@ -16,6 +16,7 @@ runs it with ``motion-model demo --lockstep``.
 from __future__ import annotations
 
 import argparse
+import inspect
 import pathlib
 import sys
 import time
@@ -43,6 +44,9 @@ __all__ = ['LockstepLoop', 'LockstepError', 'node_parameters', 'main']
 
 #: Simulated time at which the run starts [ns] (a round second, not 0: 0 reads as "unset").
 START_NS = 1_000 * 10 ** 9
+#: The executor's pass over what the loop's timers and subscriptions are not (services, actions)
+#: runs at most this often [simulated ns] (see :meth:`LockstepLoop.drain`).
+EXECUTOR_PERIOD_NS = 50 * 10 ** 6
 #: The loop's nodes, in the order they are built.
 NODES = ('juggling_world', 'arm_sim', 'trajectory_server')
 
@@ -75,16 +79,67 @@ def node_parameters(name: str, config_dir: pathlib.Path,
     return [Parameter(key, value=value) for key, value in values.items()]
 
 
-def _drop_qos_event_handlers(node: Node) -> None:
+def _drop_qos_event_handlers(node: Node) -> List[EventHandler]:
     """Take the QoS event handlers of `node`'s publishers and subscriptions off its executor.
 
     rclpy gives every publisher and subscription handlers that warn of an incompatible QoS (or
     type); each is one more waitable in every wait set the executor builds, 74 of them in the
     loop's wait set, and a third of its cost.  In one process the loop's QoS are known to match.
+    Returns them: ``destroy_node()`` wants them back.
     """
-    for waitable in list(node.waitables):
-        if isinstance(waitable, EventHandler):
-            node.remove_waitable(waitable)
+    handlers = [w for w in node.waitables if isinstance(w, EventHandler)]
+    for handler in handlers:
+        node.remove_waitable(handler)
+    return handlers
+
+
+class _Direct:
+    """The loop's timers and subscriptions, run from their handles without a wait set.
+
+    Those whose callbacks take no argument (a timer) or the message alone (a subscription),
+    as every one of the loop's nodes has; any other (a timer that wants its TimerInfo) is left
+    to the executor.  Taken from the nodes once, when the loop is built: the nodes make no
+    timers or subscriptions later.
+    """
+
+    def __init__(self, nodes: Sequence[Node]) -> None:
+        self._timers: List[Any] = []
+        self._subscriptions: List[Any] = []
+        for node in nodes:
+            self._timers += [t for t in node.timers if _arguments(t.callback) == 0]
+            self._subscriptions += [s for s in node.subscriptions
+                                    if _arguments(s.callback) == 1]
+
+    def run_round(self) -> int:
+        """Run every due timer, then one message of every subscription; return how many ran."""
+        ran = 0
+        for timer in self._timers:
+            handle = timer.handle
+            if handle.is_timer_ready():
+                handle.call_timer()
+                ran += 1
+                _settle(timer.callback(), timer)
+        for subscription in self._subscriptions:
+            taken = subscription.handle.take_message(subscription.msg_type, subscription.raw)
+            if taken is not None:
+                ran += 1
+                _settle(subscription.callback(taken[0]), subscription)
+        return ran
+
+
+def _arguments(callback: Callable[..., Any]) -> int:
+    """Return how many parameters `callback` takes (-1 when it takes any number)."""
+    parameters = inspect.signature(callback).parameters.values()
+    if any(p.kind in (p.VAR_POSITIONAL, p.VAR_KEYWORD) for p in parameters):
+        return -1
+    return len(parameters)
+
+
+def _settle(result: Any, entity: Any) -> None:
+    """Refuse a coroutine callback: the loop's are plain functions, and this runs none."""
+    if inspect.iscoroutine(result):
+        result.close()
+        raise LockstepError(f'{entity.callback!r} is a coroutine: not run in lockstep')
 
 
 class LockstepLoop:
@@ -109,10 +164,12 @@ class LockstepLoop:
         rclpy.init(context=self.context, domain_id=domain)
         self.executor = SingleThreadedExecutor(context=self.context)
         self.now_ns = START_NS
+        self._executor_due_ns = START_NS
         classes: Dict[str, Callable[..., Any]] = {
             'juggling_world': JugglingWorldNode, 'arm_sim': ArmSimNode,
             'trajectory_server': TrajectoryServerNode}
         self.nodes: List[Any] = []
+        self._dropped: List[Any] = []
         try:
             self._clock_node = rclpy.create_node(
                 'lockstep_clock', context=self.context, start_parameter_services=False,
@@ -134,9 +191,15 @@ class LockstepLoop:
                 self.nodes.append(node)
                 self._clocks.append(node.get_clock())
             for node in self.nodes:
-                _drop_qos_event_handlers(node)
+                self._dropped.append((node, _drop_qos_event_handlers(node)))
             for node in (self._clock_node, *self.nodes):
                 self.executor.add_node(node)
+            # In the order they were built: the executor keeps its nodes in a set, and its order
+            # (of object ids) would change the order of the callbacks from one run to the next.
+            self._ordered = [self._clock_node, *self.nodes]
+            self._direct = _Direct(self._ordered)
+            # The nodes make no timers later (see _Direct).
+            self._timer_handles = [t.handle for node in self.nodes for t in node.timers]
         except BaseException:
             self.close()
             raise
@@ -158,20 +221,47 @@ class LockstepLoop:
             clock.set_ros_time_override(now)
 
     def drain(self) -> int:
-        """Run every ready callback until none is; return how many ran."""
+        """Run every ready callback until none is; return how many ran.
+
+        In rounds: each round runs every due timer and takes one message of every subscription
+        that has one, node by node in the executor's order, straight from their handles
+        (:class:`_Direct`); once a round finds nothing, the executor runs whatever else is
+        ready (services, actions, the entities :class:`_Direct` leaves to it) until nothing
+        is, and a round follows if it ran anything.  rclpy's executor rebuilds its wait set
+        in Python for every callback, three quarters of the loop's time before.  Its pass
+        runs at most every ``EXECUTOR_PERIOD_NS`` of simulated time (a goal, its feedback and
+        its result a few milliseconds later): on a wait set of the five nodes, once a step, it
+        cost a quarter of the loop.
+        """
         ran = 0
         while True:
-            try:
-                handler, _, _ = self.executor.wait_for_ready_callbacks(timeout_sec=0)
-            except (TimeoutException, ShutdownException):
+            direct = self._direct.run_round()
+            ran += direct
+            if direct:
+                continue
+            if self.now_ns < self._executor_due_ns:
                 return ran
-            handler()
-            ran += 1
+            waited = 0
+            while True:
+                try:
+                    handler, _, _ = self.executor.wait_for_ready_callbacks(
+                        timeout_sec=0, nodes=self._ordered)
+                except (TimeoutException, ShutdownException):
+                    break
+                handler()
+                error = handler.exception()
+                if error is not None:
+                    raise LockstepError(f'a callback raised {error!r}') from error
+                waited += 1
+            ran += waited
+            if not waited:
+                self._executor_due_ns = self.now_ns + EXECUTOR_PERIOD_NS
+                return ran
 
     def _next_deadline_ns(self) -> int:
         """Return the time until the next timer of any node is due [ns] (0: one is due)."""
-        waits = [timer.time_until_next_call() for node in self.nodes for timer in node.timers
-                 if not timer.is_canceled()]
+        waits = [handle.time_until_next_call() for handle in self._timer_handles
+                 if not handle.is_timer_canceled()]
         waits = [w for w in waits if w is not None]
         if not waits:
             raise LockstepError('no timer left to advance the simulated clock to')
@@ -220,6 +310,9 @@ class LockstepLoop:
     def close(self) -> None:
         """Destroy the nodes and shut the context down."""
         self.executor.shutdown()
+        for node, handlers in self._dropped:
+            for handler in handlers:
+                node.add_waitable(handler)
         for node in list(self.nodes) + [getattr(self, '_clock_node', None)]:
             if node is not None:
                 node.destroy_node()

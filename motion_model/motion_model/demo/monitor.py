@@ -18,7 +18,7 @@ from typing import Any, Dict, List, Tuple
 
 from geometry_msgs.msg import PointStamped, PoseStamped, Vector3Stamped
 from motion_model.demo.run_log import EventMark, PhaseMark, RunLog, series
-from motion_model.nodes._common import default_executor
+from motion_model.nodes._common import default_executor, stamped_xyz
 from motion_model_interfaces.action import ExecuteTask
 from motion_model_interfaces.msg import PhaseEvent, WorldEvent
 import numpy as np
@@ -61,27 +61,27 @@ class Recorder:
         self.last_mark = time.monotonic()
         self._kinds = {PhaseEvent.START: 'start', PhaseEvent.END: 'end'}
         sub = node.create_subscription
-        sub(PoseStamped, 'ee_pose', self._recorder('ee_pose', lambda m: m.pose.position), stream)
+        # The streams serialized (raw): the recorder keeps a stamp and two numbers of each.
+        sub(PoseStamped, 'ee_pose', self._recorder('ee_pose', PoseStamped), stream, raw=True)
         if mode == 'stream':
-            sub(PoseStamped, 'setpoint', self._recorder('setpoint', lambda m: m.pose.position),
-                stream)
+            sub(PoseStamped, 'setpoint', self._recorder('setpoint', PoseStamped), stream,
+                raw=True)
         else:
             sub(MultiDOFJointTrajectory, 'cartesian_trajectory', self._on_plan, marks)
-        sub(Vector3Stamped, 'tracking_error',
-            self._recorder('tracking_error', lambda m: m.vector), stream)
-        sub(PointStamped, 'ball', self._recorder('ball', lambda m: m.point), stream)
+        sub(Vector3Stamped, 'tracking_error', self._recorder('tracking_error', Vector3Stamped),
+            stream, raw=True)
+        sub(PointStamped, 'ball', self._recorder('ball', PointStamped), stream, raw=True)
         sub(PhaseEvent, 'phase', self._on_phase, marks)
         sub(WorldEvent, 'events', self._on_event, marks)
         self.action: Any = ActionClient(node, ExecuteTask, '/trajectory_server/execute_task')
         self.goal_type = ExecuteTask.Goal
 
-    def _recorder(self, topic: str, xyz_of: Any) -> Any:
+    def _recorder(self, topic: str, msg_type: Any) -> Any:
         rows = self.samples[topic]
 
-        def record(msg: Any) -> None:
-            stamp = msg.header.stamp
-            xyz = xyz_of(msg)
-            rows.append((stamp.sec + 1e-9 * stamp.nanosec, xyz.x, xyz.z))
+        def record(data: bytes) -> None:
+            sample = stamped_xyz(data, msg_type)
+            rows.append((sample.stamp.sec + 1e-9 * sample.stamp.nanosec, sample.x, sample.z))
         return record
 
     def _on_plan(self, msg: Any) -> None:

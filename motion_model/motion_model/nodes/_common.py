@@ -10,9 +10,10 @@ import dataclasses
 import os
 import signal
 import socket
+import struct
 import threading
 import time
-from typing import Any, NamedTuple
+from typing import Any, NamedTuple, Tuple
 
 from ament_index_python.packages import get_package_share_directory
 
@@ -27,16 +28,17 @@ from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.qos import qos_profile_sensor_data
+from rclpy.serialization import deserialize_message
 from rclpy.signals import SignalHandlerOptions
 from rclpy.task import Future
 
 __all__ = [
-    'LATCHED', 'PHASE_QOS', 'RELIABLE', 'SENSOR', 'STREAM_IN', 'Param', 'TrajectoryArrays',
-    'chosen', 'declare_parameters', 'default_executor', 'default_task_file',
+    'LATCHED', 'PHASE_QOS', 'RELIABLE', 'SENSOR', 'STREAM_IN', 'Param', 'Stamp', 'StampedXYZ',
+    'TrajectoryArrays', 'chosen', 'declare_parameters', 'default_executor', 'default_task_file',
     'diagnostic_values', 'duration_to_seconds', 'fed', 'feeding', 'joint_trajectory_arrays',
     'point_msg',
     'point_stamped', 'point_to_array', 'pose_stamped', 'pose_to_array', 'run_node',
-    'stamp_to_seconds', 'twist_stamped', 'twist_to_array', 'vector3_stamped',
+    'stamp_to_seconds', 'stamped_xyz', 'twist_stamped', 'twist_to_array', 'vector3_stamped',
     'vector3_to_array',
 ]
 
@@ -225,6 +227,66 @@ def twist_to_array(msg: TwistStamped) -> np.ndarray:
     return vector3_to_array(msg.twist.linear)
 
 
+# ------------------------------------------------------------------- serialized messages
+# A high-rate stream read from its serialized form (a subscription with raw=True): rclpy turns
+# a PoseStamped into six Python objects through their checking setters, 20-60 us a message,
+# about as long as what the node then does with it.  A serialized message starts with its
+# encapsulation (2 bytes, big endian) and 2 of options; plain little-endian CDR (XCDR1) is what
+# rmw_fastrtps and rmw_cyclonedds send, and it aligns each number to its size, counted from
+# the byte after those 4.  Anything else is deserialized by rclpy.
+_CDR_LE = b'\x00\x01'
+
+
+class Stamp(NamedTuple):
+    """A header stamp (what builtin_interfaces/Time carries)."""
+
+    sec: int
+    nanosec: int
+
+
+class StampedXYZ(NamedTuple):
+    """A stamped message's header and its three numbers (a position, a vector)."""
+
+    stamp: Stamp
+    frame_id: str
+    x: float
+    y: float
+    z: float
+
+
+def _doubles_after_header(data: bytes) -> Tuple[Stamp, str, int]:
+    """Return the header of a little-endian CDR message and the offset of the first double."""
+    sec, nanosec, length = struct.unpack_from('<iII', data, 4)
+    end = 16 + length                       # the string's length counts its closing NUL
+    frame_id = data[16:end - 1].decode()
+    return Stamp(sec, nanosec), frame_id, end + (4 - end) % 8
+
+
+def stamped_xyz(data: bytes, msg_type: Any) -> StampedXYZ:
+    """Return the header and the three numbers of a serialized stamped message.
+
+    Parameters
+    ----------
+    data : bytes
+        A geometry_msgs/PoseStamped (its position [m]), PointStamped (its point) or
+        Vector3Stamped (its vector), serialized (a subscription's message with raw=True).
+    msg_type : type
+        Its type, for a message in another encoding than plain little-endian CDR.
+    """
+    if data[:2] == _CDR_LE:
+        stamp, frame_id, offset = _doubles_after_header(data)
+        return StampedXYZ(stamp, frame_id, *struct.unpack_from('<3d', data, offset))
+    msg = deserialize_message(data, msg_type)
+    if msg_type is PoseStamped:
+        xyz = msg.pose.position
+    elif msg_type is PointStamped:
+        xyz = msg.point
+    else:
+        xyz = msg.vector
+    return StampedXYZ(Stamp(msg.header.stamp.sec, msg.header.stamp.nanosec),
+                      msg.header.frame_id, xyz.x, xyz.y, xyz.z)
+
+
 class TrajectoryArrays(NamedTuple):
     """A trajectory_msgs/JointTrajectory as lists, in the order robot.validate_trajectory takes.
 
@@ -274,11 +336,18 @@ def default_executor(context: Context | None = None) -> Executor:
     """Return the executor the nodes spin on: rclpy's EventsExecutor where it exists.
 
     The EventsExecutor dispatches from C++ and costs about a quarter of the
-    SingleThreadedExecutor per timer tick; rclpy releases without
-    ``rclpy.experimental.EventsExecutor`` (Jazzy's may lack it) get the SingleThreadedExecutor.
-    ``MOTION_MODEL_EXECUTOR=single`` picks the SingleThreadedExecutor anyway (to compare).
+    SingleThreadedExecutor per timer tick, and nothing per message beyond the callback (the
+    SingleThreadedExecutor rebuilds its wait set in Python for every one).  But it resumes a
+    pending coroutine (a Task that awaits something) without pause, a whole core for as long as
+    it waits: a node on it keeps none pending (the trajectory_server's goals: see
+    :mod:`motion_model.nodes._server_runs`).  ``MOTION_MODEL_EXECUTOR=single`` picks the
+    SingleThreadedExecutor, the tested fallback, as do rclpy releases without
+    ``rclpy.experimental.EventsExecutor``; ``events`` (the default) the EventsExecutor.
     """
-    if os.environ.get('MOTION_MODEL_EXECUTOR', 'events') != 'single':
+    choice = os.environ.get('MOTION_MODEL_EXECUTOR', 'events')
+    if choice not in ('events', 'single'):
+        raise ValueError(f"MOTION_MODEL_EXECUTOR must be 'events' or 'single', got {choice!r}")
+    if choice == 'events':
         try:
             from rclpy.experimental import EventsExecutor
         except ImportError:
@@ -415,6 +484,7 @@ def run_node(factory: Callable[[], Node], args: Sequence[str] | None = None,
         node = factory()
         spinner = executor()
         spinner.add_node(node)
+        node.get_logger().info(f'spinning on the {type(spinner).__name__}')
         signals.wake(spinner)
         # Not spinner.spin(): rclpy's EventsExecutor.spin() (Kilted 10.0) never fires a timer;
         # its spin_once() does.

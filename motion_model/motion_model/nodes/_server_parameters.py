@@ -7,6 +7,8 @@ not read only); the node reads the others itself.  ``make docs`` lists the table
 
 from __future__ import annotations
 
+import math
+
 from motion_model.core.replanning import DEFAULT_REPLAN_MODE, REPLAN_MODES
 from motion_model.nodes._common import Param
 
@@ -98,6 +100,12 @@ PARAMETERS: tuple[Param, ...] = (
           (0.0, 1000.0), feeds=EXECUTOR),
     Param('max_acceleration', 0.0, 'Largest acceleration of the hand in any plan sent [m/s^2]; '
           '0: no limit. As max_velocity.', (0.0, 100000.0), feeds=EXECUTOR),
+    Param('workspace_min', [-math.inf] * 3, 'Corner [x, y, z] [m] in frame_id of the box a '
+          'target must lie in (its faces included): a target outside it, or not finite, is '
+          'refused and counted on /diagnostics, and nothing is planned toward it; -inf: no '
+          'bound on that axis.', feeds=EXECUTOR),
+    Param('workspace_max', [math.inf] * 3, 'The opposite corner [x, y, z] [m]; inf: no bound on '
+          'that axis.', feeds=EXECUTOR),
     Param('publish_band', False, "Also publish the running phase's 95% predictive band on "
           'planned_band_lower and planned_band_upper (nav_msgs/Path, with planned_path), for '
           'RViz' + _RESTART, read_only=True),

@@ -14,8 +14,8 @@ Subscribes
     toss end published while the world was still being discovered still arrives).
 Publishes
     `events` (motion_model_interfaces/WorldEvent, reliable: toss, catch, drop), `ball`
-    (geometry_msgs/PointStamped at `rate_hz`, reliable depth 10, so reliable and best-effort
-    subscribers both match), `target` (geometry_msgs/PointStamped, latched: where the flying
+    (geometry_msgs/PointStamped once per step of world time, 1 / `rate_hz`, reliable depth 100,
+    so reliable and best-effort subscribers both match), `target` (geometry_msgs/PointStamped, latched: where the flying
     ball crosses the catch height; the header stamp is the predicted arrival time; published at
     the toss, whenever the prediction moves by more than `target_tolerance`, and at least every
     `target_period_s` while the ball flies, since a listener may get the first target before
@@ -31,6 +31,12 @@ and phase events are applied in the order of their stamps, `sync_delay_s` after 
 boundary that arrives after later poses (a loaded machine) still acts at its own time; the
 world's outputs are stamped with the times they happened. A phase event stamped more than
 `max_phase_age_s` ago (a late joiner's history) is ignored.
+
+World time is the hand's stamps, or while no hand pose comes (`hand_timeout_s`) the wall
+clock, and the flight is exact (ballistic) over any interval. A node starved of CPU catches up
+when it runs again, an instant at a time and in steps of at most 1 / `rate_hz` without hand
+poses, sampling the ball (its `ball` message, the camera's view, the target's update) once
+per step of world time: its outputs come late, but at their own times and all of them.
 """
 
 from __future__ import annotations
@@ -42,22 +48,30 @@ from geometry_msgs.msg import PointStamped, PoseStamped
 from motion_model.core.segmentation import CausalDifferentiator, TaskSpec
 from motion_model.nodes._common import declare_parameters, default_task_file, fed, feeding
 from motion_model.nodes._common import LATCHED
-from motion_model.nodes._common import Param, PHASE_QOS, point_msg, point_stamped, pose_to_array
+from motion_model.nodes._common import Param, PHASE_QOS, point_msg, point_stamped, stamped_xyz
 from motion_model.nodes._common import RELIABLE, run_node, STREAM_IN
 from motion_model.sim.ball_observer import BallObserver
 from motion_model.sim.errors import SimError
-from motion_model.sim.world import BallState, CatchTarget, JugglingWorld, WorldParams
+from motion_model.sim.world import ball_state, BallState, CatchTarget, JugglingWorld
+from motion_model.sim.world import WorldParams
 from motion_model.sim.world_rules import hand_differentiator, Happening, PhaseRules
 from motion_model.sim.world_rules import WorldTimeline
 from motion_model_interfaces.msg import PhaseEvent, WorldEvent
 import numpy as np
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.time import Time
 
 __all__ = ['JugglingWorldNode', 'main']
 
 _WORLD, _RULES = 'WorldParams', 'PhaseRules'
+# A world held up longer than this many steps publishes the ball's flight only from then on.
+_MAX_FILLED_STEPS = 1000
+# The ball: reliable, and deep enough for the samples a world held up for a second catches up
+# with in one go (a reliable writer drops its oldest unacknowledged sample when it is full).
+_BALL_QOS = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE,
+                       durability=DurabilityPolicy.VOLATILE, history=HistoryPolicy.KEEP_LAST)
 # The rows that feed WorldParams and PhaseRules set their fields of the same names.
 PARAMETERS: tuple[Param, ...] = (
     Param('catch_radius', 0.05, 'The descending ball is caught when the hand is this close [m].',
@@ -83,8 +97,10 @@ PARAMETERS: tuple[Param, ...] = (
     Param('filter_cutoff_hz', 25.0, 'With use_task_filter false: cut-off of the low-pass on the '
           "hand's differenced velocity and acceleration [Hz].", (0.1, 1000.0), read_only=True,
           feeds=_WORLD),
-    Param('rate_hz', 100.0, 'Rate of the `ball` topic and of the flight check while no hand '
-          'pose arrives [Hz].', (1.0, 2000.0), read_only=True),
+    Param('rate_hz', 100.0, "The world's steps per second of world time [Hz]: the `ball` "
+          'topic, the simulated camera and the flight without hand poses (integrated in such '
+          'steps, also when the node was held up) go at this rate.', (1.0, 2000.0),
+          read_only=True),
     Param('frame_id', 'world', 'Frame of `ball`, `target` and `events` (the hand poses are read '
           'in it).', read_only=True),
     Param('ball_observation_noise_m', 0.0, '0: the catch target is exact. > 0: it is '
@@ -144,11 +160,17 @@ class JugglingWorldNode(Node):
         self._last_pose_time = -math.inf   # world time at which the last hand pose arrived [s]
         self._last_target: CatchTarget | None = None
         self._last_target_sent = -math.inf   # when it was published (node time) [s]
+        # The world's step [s]: the ball is sampled (published, seen by the camera) once per
+        # step of world time, and a flight without hand poses is integrated in such steps, so
+        # that a starved node catches up late but complete.
+        self._step_s = 1.0 / float(self.get_parameter('rate_hz').value)
+        self._next_sample = -math.inf        # world time of the next ball sample [s]
 
         self._events_pub = self.create_publisher(WorldEvent, 'events', RELIABLE)
-        self._ball_pub = self.create_publisher(PointStamped, 'ball', RELIABLE)
+        self._ball_pub = self.create_publisher(PointStamped, 'ball', _BALL_QOS)
         self._target_pub = self.create_publisher(PointStamped, 'target', LATCHED)
-        self.create_subscription(PoseStamped, 'ee_pose', self._on_hand, STREAM_IN)
+        # Serialized (raw): at the arm's rate the node reads the stamp and the position only.
+        self.create_subscription(PoseStamped, 'ee_pose', self._on_hand, STREAM_IN, raw=True)
         # Reliable, transient local: a toss end published before discovery completed arrives.
         self.create_subscription(PhaseEvent, 'phase', self._on_phase, PHASE_QOS)
         self.add_on_set_parameters_callback(self._on_set_parameters)
@@ -202,60 +224,100 @@ class JugglingWorldNode(Node):
         return (self.get_clock().now().nanoseconds - self._epoch * 10 ** 9) * 1e-9
 
     # -- callbacks --------------------------------------------------------------------------
-    def _on_hand(self, msg: PoseStamped) -> None:
-        stamped = msg.header.stamp.sec != 0 or msg.header.stamp.nanosec != 0
-        t = self._world_time(msg.header.stamp) if stamped else self._now()
-        self._last_pose_time = self._now()
-        self._timeline.add_hand(t, pose_to_array(msg))
-        self._advance()
+    def _on_hand(self, data: bytes) -> None:
+        pose = stamped_xyz(data, PoseStamped)
+        stamped = pose.stamp.sec != 0 or pose.stamp.nanosec != 0
+        now = self._now()
+        t = self._world_time(pose.stamp) if stamped else now
+        self._last_pose_time = now
+        self._timeline.add_hand(t, np.array((pose.x, pose.y, pose.z)))
+        self._advance(now)
 
     def _on_phase(self, msg: PhaseEvent) -> None:
         stamped = msg.header.stamp.sec != 0 or msg.header.stamp.nanosec != 0
-        t = self._world_time(msg.header.stamp) if stamped else self._now()
-        if self._now() - t > float(self.get_parameter('max_phase_age_s').value):
+        now = self._now()
+        t = self._world_time(msg.header.stamp) if stamped else now
+        if now - t > float(self.get_parameter('max_phase_age_s').value):
             return   # a late joiner's history
         self._timeline.add_phase(t, msg.phase, msg.kind == PhaseEvent.START)
-        self._advance()
+        self._advance(now)
 
     def _on_timer(self) -> None:
-        self._advance()
+        now = self._now()
+        self._advance(now)
         world = self._world
-        horizon = self._now() - float(self.get_parameter('sync_delay_s').value)
+        horizon = now - float(self.get_parameter('sync_delay_s').value)
         if (world.state is BallState.FLYING and world.time is not None
                 and not self._timeline.pending
-                and self._now() - self._last_pose_time
-                > float(self.get_parameter('hand_timeout_s').value) and horizon > world.time):
-            # No hand poses: the ball still falls (and drops), the hand stays where it was.
-            self._publish(self._timeline.step(horizon, world.hand_position, still=True),
-                          moved=True)
-        if world.time is None:
+                and now - self._last_pose_time
+                > float(self.get_parameter('hand_timeout_s').value)):
+            # No hand poses: the ball still falls (and drops), the hand stays where it was,
+            # over the time that passed, a step at a time.
+            while world.time < horizon and world.state is BallState.FLYING:
+                self._publish(self._timeline.step(min(world.time + self._step_s, horizon),
+                                                  world.hand_position, still=True))
+                self._sample_ball()
+
+    def _sample_ball(self) -> None:
+        """Publish the ball (and show it to the camera) once per step of world time.
+
+        Sampled at the first instant at or after each step's time; when the world jumped over
+        steps (no hand poses meanwhile, a node held up), the ball's flight at the steps it
+        jumped over, exact from the release, comes first.
+        """
+        world = self._world
+        now = world.time
+        if now is None or now < self._next_sample:
             return
-        self._ball_pub.publish(point_stamped(self._stamp(world.time), self._frame_id,
-                                             world.ball_position))
+        step = self._step_s
+        last_step = math.floor(now / step) * step
+        release = world.last_release
+        if world.state is BallState.FLYING and release is not None:
+            t = max(self._next_sample, math.ceil(release.time / step) * step)
+            for _ in range(_MAX_FILLED_STEPS):
+                if t >= last_step - 1e-9:
+                    break
+                position, _ = ball_state(release.position, release.velocity, t - release.time)
+                self._show_ball(t, position)
+                t += step
+        self._show_ball(now, world.ball_position)
+        self._next_sample = last_step + step
         if world.state is BallState.FLYING:
-            observer = self._observer
-            if observer is not None and (observer.last_time is None
-                                         or world.time > observer.last_time):
-                observer.observe(world.time, world.ball_position)
             self._update_target(periodic=True)
 
+    def _show_ball(self, t: float, position: np.ndarray) -> None:
+        """Publish the ball at world time `t` [s]; the camera sees it if it flies."""
+        self._ball_pub.publish(point_stamped(self._stamp(t), self._frame_id, position))
+        observer = self._observer
+        if observer is not None and self._world.state is BallState.FLYING and (
+                observer.last_time is None or t > observer.last_time):
+            observer.observe(t, position)
+
     # -- the time line ------------------------------------------------------------------------
-    def _advance(self) -> None:
+    def _advance(self, now: float) -> None:
         """Apply the queued poses and phase boundaries older than `sync_delay_s`, in time order.
 
         A phase boundary is stamped when the server decided it; holding the poses back a little
         lets a boundary that arrives after later poses still take effect at its own time, so the
         fallback release throws with the hand's velocity at the end of the toss, not at the
-        moment the message got through.
+        moment the message got through.  One instant at a time, the ball sampled after each: a
+        node that was starved applies what queued up meanwhile, and the ball's samples and the
+        camera's view of it come late, but at their own times.  `now`: node time [s].
         """
-        horizon = self._now() - float(self.get_parameter('sync_delay_s').value)
-        if self._timeline.pending:
-            before = self._world.time
-            happened = self._timeline.advance(horizon)
-            self._publish(happened, moved=self._world.time != before)
+        horizon = now - float(self.get_parameter('sync_delay_s').value)
+        timeline = self._timeline
+        while True:
+            due = timeline.next_time
+            if due is None or due > horizon:
+                return
+            self._publish(timeline.advance(due))
+            self._sample_ball()
 
-    def _publish(self, happened: list[Happening], moved: bool) -> None:
-        """Publish and log what the time line did; update the catch target if it `moved`."""
+    def _publish(self, happened: list[Happening]) -> None:
+        """Publish and log what the time line did; a toss, catch or drop updates the target.
+
+        (Between events the target follows the ball's samples, :meth:`_sample_ball`.)
+        """
         for item in happened:
             if item.error is not None:
                 self.get_logger().warning(f'hand pose ignored: {item.error}')
@@ -271,7 +333,7 @@ class JugglingWorldNode(Node):
                     f"ball with the hand's velocity {np.round(event.velocity, 3).tolist()} m/s "
                     f'(fallback release {self._timeline.fallback_releases})')
             self._publish_event(event)
-        if happened or moved:
+        if happened:
             self._update_target()
 
     def _publish_event(self, event: Any) -> None:
@@ -301,13 +363,14 @@ class JugglingWorldNode(Node):
         last = self._last_target
         tolerance = float(self.get_parameter('target_tolerance').value)
         period = float(self.get_parameter('target_period_s').value)
-        due = periodic and period > 0.0 and self._now() - self._last_target_sent >= period
+        now = self._now()
+        due = periodic and period > 0.0 and now - self._last_target_sent >= period
         if (last is not None and not due
                 and float(np.max(np.abs(target.point - last.point))) <= tolerance
                 and abs(target.time - last.time) <= tolerance):
             return
         self._last_target = target
-        self._last_target_sent = self._now()
+        self._last_target_sent = now
         self._target_pub.publish(point_stamped(self._stamp(target.time), self._frame_id,
                                                target.point))
 

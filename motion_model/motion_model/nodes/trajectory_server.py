@@ -30,8 +30,8 @@ from motion_model.core.execution import (ExecutionError, ExecutorConfig, Finishe
                                          TaskExecutor)
 from motion_model.core.segmentation import TaskSpec
 from motion_model.nodes._common import chosen, declare_parameters, default_task_file, fed
-from motion_model.nodes._common import point_to_array, pose_to_array, RELIABLE, run_node
-from motion_model.nodes._common import STREAM_IN, vector3_to_array
+from motion_model.nodes._common import point_to_array, RELIABLE, run_node, stamped_xyz
+from motion_model.nodes._common import STREAM_IN
 from motion_model.nodes._messages import Epoch, ServerMessages
 from motion_model.nodes._server_diagnostics import ServerStats
 from motion_model.nodes._server_outputs import ArmOutputs, joint_space
@@ -45,6 +45,7 @@ from rcl_interfaces.msg import SetParametersResult
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.serialization import deserialize_message
 from sensor_msgs.msg import JointState
 
 __all__ = ['TrajectoryServerNode', 'main']
@@ -69,10 +70,10 @@ class TrajectoryServerNode(LifecycleNode):
         declare_parameters(self, PARAMETERS)
         param = self.get_parameter
         # What configure loads (the task, the settings, the model and its executor); cleanup
-        # drops it.  Every callback runs on one thread (run_node's SingleThreadedExecutor): the
-        # TaskExecutor needs no lock, and the action's execute callback is a coroutine that
-        # waits without blocking the tick. A MultiThreadedExecutor cost twice the CPU here and,
-        # on two busy cores, held the 200 Hz tick back for up to 140 ms, in the middle of a toss.
+        # drops it.  Every callback runs on one thread (run_node's executor): the TaskExecutor
+        # needs no lock, and a goal's run waits for the arm and ends without blocking the tick.
+        # A MultiThreadedExecutor cost twice the CPU here and, on two busy cores, held the
+        # 200 Hz tick back for up to 140 ms, in the middle of a toss.
         self._task: ServerTask | None = None
         self.lifecycle_label = 'unconfigured'
         self._pose_received = -math.inf     # when the last ee_pose arrived [executor s]
@@ -91,15 +92,17 @@ class TrajectoryServerNode(LifecycleNode):
         # Diagnostics live outside the lifecycle (as the polhemus_driver's): an unconfigured or
         # inactive server says so.
         self._diagnostics_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
+        # The three streams at the arm's rate come serialized (raw): the node reads the few
+        # numbers it needs from them, and the joint states only when no run is going on.
         self.create_subscription(JointState, 'joint_states', self._on_joint_states,
-                                 _JOINT_STATES_IN)
+                                 _JOINT_STATES_IN, raw=True)
         # Events first: the executor handles ready subscriptions in creation order, and the
         # world's 'toss' must come before the catch point it publishes with it.
         self.create_subscription(WorldEvent, 'events', self._on_event, RELIABLE)
-        self.create_subscription(PoseStamped, 'ee_pose', self._on_pose, STREAM_IN)
+        self.create_subscription(PoseStamped, 'ee_pose', self._on_pose, STREAM_IN, raw=True)
         self.create_subscription(PointStamped, 'target', self._on_target, RELIABLE)
         self.create_subscription(Vector3Stamped, 'tracking_error', self._on_tracking_error,
-                                 STREAM_IN)
+                                 STREAM_IN, raw=True)
         self.create_service(GenerateTrajectory, '~/generate_trajectory',
                             lambda request, response: answer_generate(self._task, request,
                                                                       response))
@@ -283,36 +286,46 @@ class TrajectoryServerNode(LifecycleNode):
         return SetParametersResult(successful=True)
 
     # -- subscriptions ----------------------------------------------------------------------
-    def _in_frame(self, msg: Any, what: str) -> bool:
-        frame = msg.header.frame_id
+    def _in_frame(self, frame: str, what: str) -> bool:
         if frame and frame != self._frame_id:
             self.get_logger().warning(f'{what} in frame {frame!r}, expected {self._frame_id!r}:'
                                       ' ignored', throttle_duration_sec=5.0)
             return False
         return True
 
-    def _on_pose(self, msg: PoseStamped) -> None:
+    def _on_pose(self, data: bytes) -> None:
         executor = self.task_executor
-        if executor is None or not self._in_frame(msg, 'ee_pose'):
+        if executor is None:
             return
-        t = self._epoch.time_of(msg.header.stamp)
-        self._pose_received = self.now()
-        executor.on_pose(self._pose_received if t is None else t, pose_to_array(msg))
+        pose = stamped_xyz(data, PoseStamped)
+        if not self._in_frame(pose.frame_id, 'ee_pose'):
+            return
+        t = self._epoch.time_of(pose.stamp)
+        now = self.now()
+        try:
+            executor.on_pose(now if t is None else t, (pose.x, pose.y, pose.z))
+        except ExecutionError as error:
+            self.get_logger().warning(f'ee_pose ignored: {error}', throttle_duration_sec=5.0)
+            return
+        self._pose_received = now
         self.handle_notices(executor)
 
     def _on_target(self, msg: PointStamped) -> None:
         executor = self.task_executor
-        if executor is None or not self._in_frame(msg, 'target'):
+        if executor is None or not self._in_frame(msg.header.frame_id, 'target'):
             return
         # The executor refuses one outside the workspace or not finite (a TargetNotice).
         executor.on_target(self.now(), point_to_array(msg), self._epoch.time_of(msg.header.stamp))
         self.handle_notices(executor)
 
-    def _on_tracking_error(self, msg: Vector3Stamped) -> None:
+    def _on_tracking_error(self, data: bytes) -> None:
         executor = self.task_executor
-        if executor is None or not self._in_frame(msg, 'tracking_error'):
+        if executor is None or not executor.running:
             return
-        if executor.on_tracking_error(self.now(), vector3_to_array(msg)):
+        error = stamped_xyz(data, Vector3Stamped)
+        if not self._in_frame(error.frame_id, 'tracking_error'):
+            return
+        if executor.on_tracking_error(self.now(), (error.x, error.y, error.z)):
             self.handle_notices(executor)
 
     def _on_event(self, msg: WorldEvent) -> None:
@@ -320,10 +333,11 @@ class TrajectoryServerNode(LifecycleNode):
         if executor is not None:
             executor.on_event(self.now(), msg.name, self._epoch.time_of(msg.header.stamp))
 
-    def _on_joint_states(self, msg: JointState) -> None:
+    def _on_joint_states(self, data: bytes) -> None:
         joints, executor = self._outputs.joints, self.task_executor
         if joints is None or (executor is not None and executor.running):
             return      # only a run's first phase needs it
+        msg = deserialize_message(data, JointState)
         try:
             joints.set_seed(msg.name, msg.position)
         except robot.ParameterError:
@@ -421,9 +435,8 @@ class TrajectoryServerNode(LifecycleNode):
 
 def main(args: list[str] | None = None) -> None:
     """Run the trajectory_server node (console script `trajectory_server`)."""
-    # Not rclpy's EventsExecutor (run_node's default): it re-runs the action's awaiting execute
-    # coroutine without pause, a whole core for the length of a goal (10 demo cycles: 19.5 s of
-    # CPU in 19.5 s against 9.8 s on the SingleThreadedExecutor, measured side by side).
+    # On rclpy's EventsExecutor (run_node's default; MOTION_MODEL_EXECUTOR=single: the
+    # SingleThreadedExecutor): the action's goals keep no coroutine waiting in it (_server_runs).
     run_node(TrajectoryServerNode, args)
 
 

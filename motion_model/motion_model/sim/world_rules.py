@@ -136,6 +136,11 @@ class WorldTimeline:
         """Return how many poses and boundaries wait to be applied."""
         return len(self._queue)
 
+    @property
+    def next_time(self) -> Optional[float]:
+        """Return the time of the earliest pose or boundary waiting [s] (None: none waits)."""
+        return self._queue[0][0] if self._queue else None
+
     def add_hand(self, t: float, position: ArrayLike) -> None:
         """Queue a hand pose at time `t` [s], position [x, z] or [x, y, z] [m]."""
         heapq.heappush(self._queue, (t, next(self._order), _HAND,

@@ -9,10 +9,11 @@ import math
 from builtin_interfaces.msg import Duration, Time
 from diagnostic_msgs.msg import DiagnosticStatus
 from motion_model import robot
-from motion_model.core.execution import ExecutorConfig, FinishedNotice, PhaseNotice
+from motion_model.core.execution import (ExecutorConfig, FinishedNotice, PhaseNotice,
+                                         RefusedNotice, TargetNotice)
 from motion_model.nodes import _server_parameters as server_parameters
 from motion_model.nodes._common import (chosen, fed, feeding, joint_trajectory_arrays, Param,
-                                        PHASE_QOS, STREAM_IN)
+                                        PHASE_QOS, stamped_xyz, STREAM_IN)
 from motion_model.nodes._messages import duration_msg, Epoch, ServerMessages
 from motion_model.nodes._server_diagnostics import ServerStats
 from motion_model_interfaces.msg import PhaseEvent
@@ -213,3 +214,53 @@ def test_server_stats_count_and_report():
     waiting = ServerStats().status(0.0, 'active', 'x', True, '', None, 4, True, 0)
     assert waiting.message == 'active: waiting for the arm'
     assert {v.key: v.value for v in waiting.values}['cycle'] == '0'
+
+
+@pytest.mark.parametrize('frame_id', ['', 'w', 'world', 'abcdefg', 'abcdefgh', 'base_link/ü'])
+def test_a_serialized_stamped_message_is_read_without_rclpy_building_it(frame_id):
+    from geometry_msgs.msg import PointStamped, PoseStamped, Vector3Stamped
+    from rclpy.serialization import serialize_message
+
+    pose = PoseStamped()
+    pose.header.stamp.sec, pose.header.stamp.nanosec = 1_798_000_000, 123_456_789
+    pose.header.frame_id = frame_id
+    pose.pose.position.x, pose.pose.position.y, pose.pose.position.z = 0.5, -0.25, 1e-9
+    pose.pose.orientation.w = 1.0
+    point = PointStamped(header=pose.header)
+    point.point.x, point.point.y, point.point.z = 1.0, 2.0, -3.0
+    vector = Vector3Stamped(header=pose.header)
+    vector.vector.x, vector.vector.y, vector.vector.z = math.inf, -0.0, 7.5
+    for msg, xyz in ((pose, (0.5, -0.25, 1e-9)), (point, (1.0, 2.0, -3.0)),
+                     (vector, (math.inf, -0.0, 7.5))):
+        read = stamped_xyz(serialize_message(msg), type(msg))
+        # Alignment of the doubles after a frame id of any length, exactly.
+        assert (read.x, read.y, read.z) == xyz
+        assert read.frame_id == frame_id
+        assert (read.stamp.sec, read.stamp.nanosec) == (1_798_000_000, 123_456_789)
+
+
+def test_a_serialized_message_in_another_encoding_is_deserialized():
+    import struct
+
+    from geometry_msgs.msg import PoseStamped
+
+    # Big-endian CDR (encapsulation 0x0000), as another middleware may send it.
+    data = b'\x00\x00\x00\x00' + struct.pack('>iII', 5, 7, 6) + b'world\x00'
+    data += b'\x00' * ((4 - len(data)) % 8)
+    data += struct.pack('>7d', 0.5, 0.0, -0.1, 0.0, 0.0, 0.0, 1.0)
+    read = stamped_xyz(data, PoseStamped)
+    assert (read.stamp.sec, read.stamp.nanosec, read.frame_id) == (5, 7, 'world')
+    assert (read.x, read.y, read.z) == (0.5, 0.0, -0.1)
+
+
+def test_server_stats_count_refused_phases_and_targets():
+    stats = ServerStats()
+    stats.refused(RefusedNotice('catch', 1.0, 2, "joint 'shoulder': speed"))
+    stats.target(TargetNotice(1.5, (2.0, 0.0, 0.0), 'target [2.0, 0.0, 0.0] m is outside'))
+    stats.target(TargetNotice(1.6, (0.4, 0.0, -0.1), 'the landed ball', stale=True))
+    values = {v.key: v.value for v in stats.status(
+        2.0, 'active', 'joint_trajectory', True, 'm.json', 'toss', 3, False, 1).values}
+    assert values['phases_refused'] == '1' and values['limit_refusals'] == '1'
+    assert values['last_refusal'] == "catch: joint 'shoulder': speed"
+    assert values['targets_refused'] == '1' and values['stale_targets'] == '1'
+    assert values['last_target_refusal'] == 'target [2.0, 0.0, 0.0] m is outside'

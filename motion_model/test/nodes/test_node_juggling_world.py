@@ -169,3 +169,63 @@ def test_toss_catch_drop_and_fallback_release(domain_id, ros_node, tmp_path):
         wait_for(ros_node, lambda: len(names()) > 6, 2.0, 'a toss in the toss phase', [world])
         assert names()[6] == 'toss'
         assert events.messages[6].velocity.z > 1.0
+
+
+def test_a_world_held_up_publishes_late_but_keeps_the_ball_on_time(domain_id, ros_node,
+                                                                     tmp_path):
+    """SIGSTOP the world for 0.4 s mid-flight: the ball's samples and its drop keep their times."""
+    import os
+    import signal
+
+    from motion_model.sim.world import time_to_height
+    from motion_model_interfaces.msg import WorldEvent
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+
+    events = TopicCollector(ros_node, WorldEvent, 'events')
+    names = lambda: [e.name for e in events.messages]  # noqa: E731
+    balls = []      # (stamp [s], received [s, ROS time], [x, z])
+
+    def on_ball(msg):
+        balls.append((stamp_to_seconds(msg.header.stamp),
+                      ros_node.get_clock().now().nanoseconds * 1e-9, (msg.point.x, msg.point.z)))
+    ball_sub = ros_node.create_subscription(PointStamped, 'ball', on_ball, QoSProfile(
+        depth=1000, reliability=ReliabilityPolicy.RELIABLE))
+    hand = Hand(ros_node)
+    params = {'catch_height': CATCH_HEIGHT, 'floor_z': -0.3, 'reset_delay_s': 30.0,
+              'ball_observation_noise_m': 0.0}
+    with RosProcess('juggling_world', domain_id, tmp_path,
+                    params_file=config_file('juggling_world.yaml'), params=params) as world:
+        hand.hold(20.0, until=lambda: len(balls) > 5)
+        wait_for(ros_node, lambda: len(balls) > 5, 5.0, 'ball positions', [world])
+        hand.move(lambda t: _toss(t, START), 0.3)
+        start = hand.position.copy()
+
+        def hold_up():
+            os.kill(world.proc.pid, signal.SIGSTOP)
+            hand.move(lambda t: start + [0.5 * min(1.0, t / 0.1), 0.0], 0.4)
+            os.kill(world.proc.pid, signal.SIGCONT)
+        hand.move(lambda t: start, 0.5, until=lambda: 'toss' in names())
+        wait_for(ros_node, lambda: 'toss' in names(), 2.0, 'the toss', [world])
+        hold_up()
+        hand.move(lambda t: start + [0.5, 0.0], 3.0, until=lambda: 'drop' in names())
+        wait_for(ros_node, lambda: 'drop' in names(), 2.0, 'the drop', [world])
+        spin_for_balls = time.monotonic() + 0.3
+        while time.monotonic() < spin_for_balls:
+            spin_once(ros_node, 0.05)
+    ros_node.destroy_subscription(ball_sub)
+    toss, drop = events.messages[names().index('toss')], events.messages[names().index('drop')]
+    t_toss, t_drop = stamp_to_seconds(toss.header.stamp), stamp_to_seconds(drop.header.stamp)
+    release = np.array([toss.position.x, toss.position.z])
+    velocity = np.array([toss.velocity.x, toss.velocity.z])
+    # Not slowed down: the ball reaches the floor when ballistics says, held up or not.
+    assert t_drop - t_toss == pytest.approx(time_to_height(release, velocity, -0.3), abs=2e-3)
+    # Late, but every step of the flight is there (a sample at the first hand pose after each
+    # 10 ms step, or computed for the steps the world was held up in), where ballistics puts
+    # the ball.
+    flight = sorted(b for b in balls if t_toss < b[0] < t_drop)
+    stamps = np.array([b[0] for b in flight])
+    assert stamps.size > 30 and np.diff(stamps).max() <= 0.025, np.diff(stamps).max()
+    for stamp, _, xz in flight:
+        expected, _ = ball_state(release, velocity, stamp - t_toss)
+        assert list(xz) == pytest.approx(expected, abs=1e-5)
+    assert max(received - stamp for stamp, received, _ in flight) > 0.3

@@ -54,10 +54,12 @@ def timed_task_file(tmp_path):
     return str(path)
 
 
-def server(domain_id, tmp_path, **params):
+def server(domain_id, tmp_path, executor=None, **params):
+    """Return the server process; `executor` 'single' runs it on the SingleThreadedExecutor."""
     # These tests play the arm's part themselves (or none): a run starts at once.
     params.setdefault('start_wait_s', 0.0)
-    return RosProcess('trajectory_server', domain_id, tmp_path,
+    env = None if executor is None else {'MOTION_MODEL_EXECUTOR': executor}
+    return RosProcess('trajectory_server', domain_id, tmp_path, env=env,
                       params_file=config_file('trajectory_server.yaml'), params=params)
 
 
@@ -343,8 +345,11 @@ def test_stream_mode_a_tracking_error_restarts_the_plan_from_the_arm(
     assert_no_jumps(p[k + 1:], v[k + 1:], t[k + 1:])
 
 
+@pytest.mark.parametrize('executor', ['events', 'single'])
 def test_the_action_runs_a_phase_with_feedback_and_can_be_cancelled(domain_id, ros_node,
-                                                                    tmp_path, model_file):
+                                                                    tmp_path, model_file,
+                                                                    executor):
+    """On rclpy's EventsExecutor (the default) and on the SingleThreadedExecutor (the fallback)."""
     from trajectory_msgs.msg import JointTrajectory
 
     client = ActionClient(ros_node, ExecuteTask, f'{SERVER}/execute_task')
@@ -358,8 +363,10 @@ def test_the_action_runs_a_phase_with_feedback_and_can_be_cancelled(domain_id, r
         wait_for(ros_node, future.done, 10.0, 'the goal response', [proc])
         return future.result()
 
-    with server(domain_id, tmp_path, model_file=model_file) as proc:
+    with server(domain_id, tmp_path, executor, model_file=model_file) as proc:
         assert client.wait_for_server(timeout_sec=15.0)
+        wait_for(ros_node, lambda: f'spinning on the {executor.capitalize()}' in proc.output(),
+                 10.0, f'the server on the {executor} executor', [proc])
         handle = send('down', 0)
         assert handle.accepted
         result = handle.get_result_async()
@@ -689,6 +696,55 @@ def test_a_refused_phase_start_does_not_end_the_run(domain_id, ros_node, tmp_pat
         assert refusals_reported()['last_refusal'].startswith('toss: joint ')
         assert "cycle 2: phase 'toss' refused" in proc.output()
     for collector in (joints, hands, diagnostics):
+        ros_node.destroy_subscription(collector.sub)
+
+
+def test_a_target_outside_the_workspace_or_not_finite_is_refused_and_counted(
+        domain_id, ros_node, tmp_path, model_file, timed_task_file):
+    from diagnostic_msgs.msg import DiagnosticArray
+    from trajectory_msgs.msg import JointTrajectory
+
+    joints = TopicCollector(ros_node, JointTrajectory, 'joint_trajectory')
+    diagnostics = TopicCollector(ros_node, DiagnosticArray, '/diagnostics')
+    target_pub = ros_node.create_publisher(PointStamped, 'target', 10)
+
+    def target(x, y, z):
+        msg = PointStamped()
+        msg.header.frame_id = 'world'
+        msg.point.x, msg.point.y, msg.point.z = x, y, z
+        target_pub.publish(msg)
+
+    def status():
+        for msg in reversed(diagnostics.messages):
+            for entry in msg.status:
+                if entry.name == 'trajectory_server':
+                    return {v.key: v.value for v in entry.values}
+        return {}
+    # The package's config sets the demo's box: x 0.15..0.85, y -0.05..0.05, z -0.45..0.4 m.
+    with server(domain_id, tmp_path, model_file=model_file, task_file=timed_task_file,
+                diagnostics_period_s=0.2) as proc:
+        client = _discovered(ros_node, proc, publishers=('joint_trajectory', 'phase'),
+                             subscribers=('target',))
+        result = _run_phase(ros_node, proc, client, 'down')
+        wait_for(ros_node, lambda: joints.messages, 10.0, 'the plan of down', [proc])
+        target(0.9, 0.0, -0.6)              # beyond x and z
+        target(0.5, 0.0, math.nan)
+        wait_for(ros_node, result.done, 10.0, 'the end of down', [proc])
+        res = result.result().result
+        assert res.success and res.replans == 0, res.message
+        assert len(joints.messages) == 1        # nothing planned toward them
+        wait_for(ros_node, lambda: status().get('targets_refused') == '2', 5.0,
+                 'the refusals on /diagnostics', [proc])
+        assert 'is not finite' in status()['last_target_refusal']
+        output = proc.output()
+        assert ('target [0.9, 0.0, -0.6] m is outside the workspace (x 0.15..0.85, y '
+                '-0.05..0.05, z -0.45..0.4 m): x 0.9 above 0.85, z -0.6 below -0.45: refused, '
+                'nothing planned toward it') in output
+        # On the edge of the box: taken (idle, it changes nothing, and is not counted).
+        target(0.85, 0.05, -0.45)
+        spin_for(ros_node, 0.6)
+        assert status()['targets_refused'] == '2'
+    for collector in (joints, diagnostics):
         ros_node.destroy_subscription(collector.sub)
 
 
