@@ -59,7 +59,7 @@ from __future__ import annotations
 
 from dataclasses import replace
 import math
-from typing import Dict, List, Optional, Tuple
+from typing import Any, Dict, List, Optional, Tuple
 import warnings
 
 import numpy as np
@@ -123,10 +123,10 @@ def _held_conditions(names: Tuple[str, ...], q: FloatArray, kept: float) -> Floa
     return out
 
 
-def _three(values: ArrayLike) -> Tuple[float, float, float]:
-    """Return ``[x, y, z]`` as floats (ValueError unless there are 3)."""
+def _three(values: Any) -> Tuple[float, float, float]:
+    """Return ``[x, y, z]`` (a sequence or an array) as floats (ValueError unless there are 3)."""
     try:
-        x, y, z = values  # type: ignore[misc]
+        x, y, z = values
         return float(x), float(y), float(z)
     except (TypeError, ValueError):
         a, b, c = np.asarray(values, dtype=float).reshape(3).tolist()
@@ -500,7 +500,7 @@ class TaskExecutor:
         return self._replan_target(self._plan, t, p, when)
 
     def _outside_workspace(self, p: FloatArray) -> str:
-        """Say why target `p` is refused: not finite, or outside the workspace ('' if it is not)."""
+        """Say why target `p` is refused: not finite, or outside the workspace ('' if not)."""
         if not np.all(np.isfinite(p)):
             return f'target {p.tolist()} is not finite'
         low, high = self.config.workspace_min, self.config.workspace_max
@@ -735,7 +735,7 @@ class TaskExecutor:
                                         self._plan_message))
 
     def _refused(self, run: Run, boundary: Boundary, reason: str) -> None:
-        """A phase start was refused: a single-phase run ends, a whole-task run goes on.
+        """End a single-phase run whose start was refused; a whole-task run goes on.
 
         The cycle counts as done (its ball lost); the arm holds the last setpoint until the
         next cycle starts (see :meth:`_feed`).

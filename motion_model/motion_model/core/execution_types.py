@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 import math
-from typing import Callable, NamedTuple, Optional, Sequence, Tuple, Union
+from typing import Any, Callable, NamedTuple, Optional, Sequence, Tuple, Union
 
 import numpy as np
 from numpy.typing import NDArray
@@ -150,20 +150,20 @@ class ExecutorConfig:
         for name in ('workspace_min', 'workspace_max'):
             # Stored as floats: a ROS parameter hands over a list (an array.array of doubles).
             object.__setattr__(self, name, _corner(name, getattr(self, name)))
-        low, high = self.workspace_min, self.workspace_max
-        if any(a > b or a == math.inf or b == -math.inf for a, b in zip(low, high)):
-            raise ExecutionError(f'workspace_min {list(low)} must not exceed workspace_max '
-                                 f'{list(high)} on any axis (and is finite or -inf, '
-                                 'workspace_max finite or inf)')
+        corners = zip(self.workspace_min, self.workspace_max)
+        if any(a > b or a == math.inf or b == -math.inf for a, b in corners):
+            raise ExecutionError(f'workspace_min {list(self.workspace_min)} must not exceed '
+                                 f'workspace_max {list(self.workspace_max)} on any axis (and is '
+                                 'finite or -inf, workspace_max finite or inf)')
         if self.replan_mode not in REPLAN_MODES:
             raise ExecutionError(f'replan_mode must be one of {", ".join(REPLAN_MODES)}, got '
                                  f'{self.replan_mode!r}')
 
 
-def _corner(name: str, value: object) -> Tuple[float, float, float]:
+def _corner(name: str, value: Any) -> Tuple[float, float, float]:
     """Return a workspace corner as 3 floats; ExecutionError naming `name` if it is not."""
     try:
-        values = tuple(value)  # type: ignore[call-overload]
+        values: Tuple[Any, ...] = tuple(value)
     except TypeError:
         values = ()
     if len(values) != 3 or any(isinstance(v, bool) or not isinstance(v, (int, float))

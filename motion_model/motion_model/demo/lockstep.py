@@ -33,8 +33,8 @@ from motion_model.nodes.arm_sim import ArmSimNode
 from motion_model.nodes.juggling_world import JugglingWorldNode
 from motion_model.nodes.trajectory_server import TrajectoryServerNode
 import rclpy
-from rclpy.executors import ShutdownException, SingleThreadedExecutor, TimeoutException
 from rclpy.event_handler import EventHandler
+from rclpy.executors import ShutdownException, SingleThreadedExecutor, TimeoutException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.time import Time

@@ -15,13 +15,14 @@ Subscribes
 Publishes
     `events` (motion_model_interfaces/WorldEvent, reliable: toss, catch, drop), `ball`
     (geometry_msgs/PointStamped once per step of world time, 1 / `rate_hz`, reliable depth 100,
-    so reliable and best-effort subscribers both match), `target` (geometry_msgs/PointStamped, latched: where the flying
-    ball crosses the catch height; the header stamp is the predicted arrival time; published at
-    the toss, whenever the prediction moves by more than `target_tolerance`, and at least every
-    `target_period_s` while the ball flies, since a listener may get the first target before
-    the toss event that tells it the ball flies). With `ball_observation_noise_m` > 0 the
-    target is not the exact crossing but the prediction of a simulated camera
-    (:class:`motion_model.sim.ball_observer.BallObserver`: the ball seen at `rate_hz` with
+    so reliable and best-effort subscribers both match), `target` (geometry_msgs/PointStamped,
+    latched: where the flying ball crosses the catch height; the header stamp is the predicted
+    arrival time; published at the toss, whenever the prediction moves by more than
+    `target_tolerance` (looked at once per step), and at least every `target_period_s` while
+    the ball flies, since a listener may get the first target before the toss event that
+    tells it the ball flies). With `ball_observation_noise_m` > 0 the target is not the exact
+    crossing but the prediction of a simulated camera
+    (:class:`motion_model.sim.ball_observer.BallObserver`: the ball seen once per step with
     noise, a ballistic least-squares fit), which moves as the ball flies.
 
 The phases the trajectory server (or the segmenter) reports on `phase` shape the world's

@@ -42,7 +42,6 @@ from motion_model_interfaces.msg import WorldEvent
 from motion_model_interfaces.srv import GenerateTrajectory, LoadModel
 import numpy as np
 from rcl_interfaces.msg import SetParametersResult
-from rclpy.executors import SingleThreadedExecutor
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.serialization import deserialize_message

@@ -171,8 +171,8 @@ def test_toss_catch_drop_and_fallback_release(domain_id, ros_node, tmp_path):
         assert events.messages[6].velocity.z > 1.0
 
 
-def test_a_world_held_up_publishes_late_but_keeps_the_ball_on_time(domain_id, ros_node,
-                                                                     tmp_path):
+def test_a_world_held_up_publishes_late_but_keeps_the_ball_on_time(
+        domain_id, ros_node, tmp_path):
     """SIGSTOP the world for 0.4 s mid-flight: the ball's samples and its drop keep their times."""
     import os
     import signal

@@ -874,7 +874,7 @@ def test_the_race_replayed_in_the_closed_loop_never_retargets_the_return(model, 
         assert ex.replans == 0
 
 
-# -- the workspace ---------------------------------------------------------------------------------
+# -- the workspace --------------------------------------------------------------------------------
 BOX = {'workspace_min': (0.1, -0.05, -0.45), 'workspace_max': (0.85, 0.05, 0.4)}
 
 
