@@ -65,9 +65,16 @@ _LIFECYCLE_SERVICES = {'change_state', 'get_state', 'get_available_states',
 #: A variant whose parameter the node does not declare is left out.
 VARIANTS: dict[str, list[dict[str, Any]]] = {
     'phase_segmenter': [{'pose_reliable': True}],
-    'trajectory_server': [{'output_mode': 'stream'}],
-    'arm_sim': [{'input_mode': 'stream'}],
+    'trajectory_server': [{'output_mode': 'stream'}, {'robot_description_file': ''}],
+    'arm_sim': [{'input_mode': 'stream'}, {'robot_description_file': ''}],
 }
+#: Nodes that have no arm until a robot description arrives: their topics are shown with the
+#: planar arm's, as config/<node>.yaml gives it; the variant without one (above) shows what
+#: they create while they wait for the /robot_description topic.
+DESCRIBED: dict[str, dict[str, Any]] = {
+    name: {'robot_description_file': 'package://motion_model/urdf/planar_arm.urdf',
+           'tip_link': 'hand'}
+    for name in ('arm_sim', 'trajectory_server')}
 #: Packages some nodes use only where they are installed (control_msgs: the FollowJointTrajectory
 #: action). Hidden while the pages are made, so that a page does not depend on the machine.
 OPTIONAL_PACKAGES = ('control_msgs',)
@@ -289,8 +296,13 @@ def introspect(executable: str, domain_id: int,
     finally:
         context.try_shutdown()
     if overrides is None:
+        described = DESCRIBED.get(executable, {})
+        if described:
+            with_arm = introspect(executable, domain_id, described)
+            for key in ('publishers', 'subscriptions', 'services', 'actions'):
+                setattr(info, key, getattr(with_arm, key))
         declared = {p.name for p in info.parameters}
-        info.variants = [_variant(info, executable, domain_id, o)
+        info.variants = [_variant(info, executable, domain_id, o, described)
                          for o in VARIANTS.get(executable, []) if set(o) <= declared]
         info.optional = [name for name in OPTIONAL_PACKAGES
                          if name in inspect.getsource(module)]
@@ -298,8 +310,8 @@ def introspect(executable: str, domain_id: int,
 
 
 def _variant(default: NodeInfo, executable: str, domain_id: int,
-             overrides: dict[str, Any]) -> Variant:
-    other = introspect(executable, domain_id, overrides)
+             overrides: dict[str, Any], base: dict[str, Any]) -> Variant:
+    other = introspect(executable, domain_id, {**base, **overrides})
     variant = Variant({name: format_value(value) for name, value in overrides.items()})
     for direction in ('publishers', 'subscriptions'):
         before, after = getattr(default, direction), getattr(other, direction)

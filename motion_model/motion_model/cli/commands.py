@@ -18,7 +18,7 @@ import sys
 from typing import Any, Callable, Optional, Sequence, TextIO
 
 from motion_model import __version__
-from motion_model.cli import learn_segmentation, train
+from motion_model.cli import calibrate, learn_segmentation, retarget, train
 from motion_model.cli.arguments import ridge_argument
 from motion_model.core import ModelError, PhaseModel, TaskModel, Trajectory
 from motion_model.core.regression import RIDGE_METHODS
@@ -40,7 +40,8 @@ class CliError(Exception):
 
 
 #: Exception types printed as one-line errors instead of a traceback.
-USER_ERRORS = (CliError, ModelError, OSError)
+USER_ERRORS = (CliError, ModelError, OSError, calibrate.CalibrationInputError,
+               retarget.RetargetInputError)
 
 
 # -- CSV input ------------------------------------------------------------------------------
@@ -437,6 +438,8 @@ SUBCOMMANDS: list[tuple[str, Register]] = [
     ('inspect', _register_inspect),
     ('train', train.register_cli),
     ('learn-segmentation', learn_segmentation.register_cli),
+    ('retarget', retarget.register_cli),
+    ('calibrate', calibrate.register_cli),
     ('demo', demo.COMMAND.register),
     ('soak', soak.COMMAND.register),
 ]

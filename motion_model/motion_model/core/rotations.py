@@ -47,6 +47,7 @@ def quaternion_to_matrix(quaternion: ArrayLike) -> FloatArray:
     Parameters
     ----------
     quaternion : array_like, shape (..., 4)
+        ``[x, y, z, w]``, any norm but zero.
 
     Returns
     -------
@@ -70,6 +71,7 @@ def matrix_to_quaternion(matrix: ArrayLike) -> FloatArray:
     Parameters
     ----------
     matrix : array_like, shape (..., 3, 3)
+        Rotation matrices (orthonormal, determinant 1).
 
     Returns
     -------
@@ -117,6 +119,7 @@ def rotation_vector(matrix: ArrayLike) -> FloatArray:
     Parameters
     ----------
     matrix : array_like, shape (..., 3, 3)
+        Rotation matrices (orthonormal, determinant 1).
 
     Returns
     -------
@@ -140,6 +143,7 @@ def rotation_matrix(vector: ArrayLike) -> FloatArray:
     Parameters
     ----------
     vector : array_like, shape (..., 3) [rad]
+        Axis times angle.
 
     Returns
     -------
@@ -169,6 +173,7 @@ def angle_between(first: ArrayLike, second: ArrayLike) -> FloatArray:
     Parameters
     ----------
     first, second : array_like, shape (..., 3, 3)
+        Rotation matrices.
 
     Returns
     -------

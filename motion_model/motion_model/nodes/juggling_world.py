@@ -54,7 +54,7 @@ from motion_model.nodes._common import RELIABLE, run_node, STREAM_IN
 from motion_model.sim.ball_observer import BallObserver
 from motion_model.sim.errors import SimError
 from motion_model.sim.world import (ball_state, BallState, CatchTarget, GRAVITY, JugglingWorld,
-                                       WorldParams)
+                                    WorldParams)
 from motion_model.sim.world_rules import hand_differentiator, Happening, PhaseRules
 from motion_model.sim.world_rules import WorldTimeline
 from motion_model_interfaces.msg import PhaseEvent, WorldEvent

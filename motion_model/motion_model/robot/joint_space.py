@@ -235,7 +235,7 @@ class JointSpace:
 
     @property
     def joint_names(self) -> tuple[str, ...]:
-        """The joints in the trajectories' order."""
+        """Return the joints in the trajectories' order."""
         return tuple(self.kinematics.joint_names)
 
     def set_seed(self, names: Sequence[str], positions: Sequence[float],

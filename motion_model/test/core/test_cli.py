@@ -145,7 +145,8 @@ def test_too_few_demonstrations_from_the_command_line(tmp_path, capsys):
     assert TaskModel.load(out)['catch'].training.n == 4
 
 
-@pytest.mark.parametrize('command', [[], ['fit'], ['generate'], ['inspect']])
+@pytest.mark.parametrize('command', [[], ['fit'], ['generate'], ['inspect'], ['retarget'],
+                                     ['calibrate']])
 def test_help_on_every_subcommand(command, capsys):
     with pytest.raises(SystemExit) as info:
         cli.main([*command, '--help'])
@@ -154,7 +155,8 @@ def test_help_on_every_subcommand(command, capsys):
 
 
 def test_every_subcommand_is_a_plain_import_in_the_help_order(capsys):
-    names = ['fit', 'generate', 'inspect', 'train', 'learn-segmentation', 'demo', 'soak']
+    names = ['fit', 'generate', 'inspect', 'train', 'learn-segmentation', 'retarget',
+             'calibrate', 'demo', 'soak']
     assert [name for name, _ in cli.SUBCOMMANDS] == names
     with pytest.raises(SystemExit):
         cli.main(['--help'])

@@ -144,7 +144,8 @@ def _report(**changes):
     report = {'fault_summary': fault_summary(faults), 'crashes': [], 'stalls': [],
               'tracebacks': {'arm_sim': 0}, 'catches': 30, 'drops': 3, 'tosses': 33,
               'exit_codes': {'arm_sim': 0},
-              'limits': {'points_beyond': 0, 'messages': 100},
+              'limits': {'points_beyond': 0, 'interpolated_beyond_messages': 0,
+                         'messages': 100},
               'rss': [{'node': 'arm_sim', 'growth': rss_growth(100, 105)}]}
     report.update(changes)
     return report
@@ -159,13 +160,18 @@ def test_targets_met_and_each_one_missed():
         'stalls': _report(stalls=[{'t_s': 50.0, 'quiet_s': 30.0}]),
         'tracebacks': _report(tracebacks={'arm_sim': 1}),
         'rss_growth': _report(rss=[{'node': 'arm_sim', 'growth': rss_growth(100, 111)}]),
-        'beyond_limits': _report(limits={'points_beyond': 1, 'messages': 100}),
+        'beyond_limits': _report(limits={'points_beyond': 1, 'interpolated_beyond_messages': 0,
+                                         'messages': 100}),
+        # Every point within, and the spline between two of them beyond.
+        'spline': _report(limits={'points_beyond': 0, 'interpolated_beyond_messages': 1,
+                                  'messages': 100}),
         'clean_exit': _report(exit_codes={'arm_sim': -2}),
         'drop_rate': _report(drops=4, tosses=34),
     }
     for name, report in missed.items():
         result = targets(report)
-        assert [n for n, e in result.items() if not e['met']] == [name]
+        assert [n for n, e in result.items() if not e['met']] == [
+            'beyond_limits' if name == 'spline' else name]
     # At the bound it is met; with no toss at all it is not.
     assert targets(_report(drops=1, tosses=10))['drop_rate'] == {
         'value': 0.1, 'met': True, 'target': TARGETS['drop_rate']}
@@ -224,6 +230,7 @@ def test_a_two_minute_soak_survives_every_fault(tmp_path, domain_id):
     assert sum(report['tracebacks'].values()) == 0, report['traceback_examples']
     assert report['limits']['messages'] > 100 and report['limits']['hand_messages'] > 100
     assert report['limits']['points_beyond'] == 0, report['limits']['examples']
+    assert report['limits']['interpolated_beyond_messages'] == 0, report['limits']
     assert all(entry['injected'] >= 1 for entry in summary.values()), summary
     assert all(entry['expected'] == entry['injected'] for entry in summary.values()), \
         [f for f in report['faults'] if not f['expected']]

@@ -73,3 +73,55 @@ def test_sets_that_cannot_fix_a_rotation_are_refused(pairs):
         calibrate(tracker[:4], np.tile(robot[0], (4, 1)))
     with pytest.raises(ParameterError, match=r'two \(k, 3\) point sets of the same size'):
         calibrate(tracker, robot[:5])
+
+
+def _points_file(path, entries, **extra):
+    import yaml
+    path.write_text(yaml.safe_dump({**extra, 'points': entries}))
+    return str(path)
+
+
+def test_the_calibrate_command_recovers_the_base_pose_from_joint_configurations(tmp_path,
+                                                                                capsys):
+    # What a lab records: the Panda's joints and the tracker's sensor on its hand, 2 cm out
+    # along the hand's z axis; the tracker's frame is the robot base turned and moved.
+    import yaml
+
+    from motion_model.cli.commands import main
+    panda = Kinematics.from_urdf(example_robot_data('panda_description/urdf/panda.urdf'),
+                                 'panda_link0', 'panda_hand_tcp')
+    rng = np.random.default_rng(3)
+    rest = np.array([0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785])
+    rotation = rotation_matrix([0.0, 0.0, 0.6])
+    translation = np.array([0.4, -0.2, 0.05])
+    offset = np.array([0.0, 0.0, 0.02])
+    entries = []
+    for _ in range(6):
+        q = rest + rng.uniform(-0.5, 0.5, 7)
+        position, axes = panda.forward_pose(q)
+        sensor = position + axes @ offset
+        entries.append({'joints': q.tolist(),
+                        'tracker': ((sensor - translation) @ rotation).tolist()})
+    points = _points_file(tmp_path / 'points.yaml', entries, sensor_offset=offset.tolist())
+    out = tmp_path / 'base_pose.yaml'
+    assert main(['calibrate', points, '--robot', 'panda', '-o', str(out)]) == 0
+    printed = capsys.readouterr().out
+    assert '6 points, panda (panda_link0 -> panda_hand_tcp)' in printed
+    assert 'point 5:' in printed and 'fitted without it' in printed
+    pose = yaml.safe_load(out.read_text())['trajectory_server']['ros__parameters']['base_pose']
+    # The base in the tracker's frame: the inverse of robot = R tracker + t.
+    turn, shift = base_transform(pose)
+    assert_allclose(turn, rotation.T, atol=1e-5)
+    assert_allclose(shift, -rotation.T @ translation, atol=1e-5)
+
+
+def test_the_calibrate_command_refuses_bad_points_naming_them(tmp_path, capsys):
+    from motion_model.cli.commands import main
+    wrong = _points_file(tmp_path / 'wrong.yaml', [{'joints': [0.1, 0.2], 'tracker': [0, 0, 0]}])
+    assert main(['calibrate', wrong, '--robot', 'panda']) == 1
+    assert 'points[0]: joints (panda_joint1' in capsys.readouterr().err
+    line = [{'robot': [0.1 * i, 0.0, 0.0], 'tracker': [0.1 * i, 0.0, 0.0]} for i in range(4)]
+    assert main(['calibrate', _points_file(tmp_path / 'line.yaml', line)]) == 1
+    assert 'line' in capsys.readouterr().err
+    assert main(['calibrate', str(tmp_path / 'missing.yaml')]) == 1
+    assert 'cannot be read' in capsys.readouterr().err

@@ -84,12 +84,11 @@ def test_limits_match_arm_params_and_arm_sim_yaml(arm):
                            'effort': params.torque_limits}.items():
         assert_allclose(getattr(arm.limits, name), expected, rtol=1e-15)
     assert arm.limits.acceleration is None
-    # arm_sim takes its geometry and joint limits from this URDF: its YAML has none of them.
+    # arm_sim takes its geometry, masses and joint limits from this URDF: its YAML has none.
     for name in ('link_lengths', 'joint_lower', 'joint_upper', 'velocity_limits',
-                 'torque_limits'):
+                 'torque_limits', 'link_masses', 'tip_mass'):
         assert name not in config
-    assert tuple(config['link_masses']) == params.link_masses
-    assert config['tip_mass'] == params.tip_mass
+    assert config['robot_description_file'] == 'package://motion_model/urdf/planar_arm.urdf'
     # Stretched: the hand at the links' total length along +x.
     assert_allclose(arm.forward([0.0, 0.0]), [sum(params.link_lengths), 0.0, 0.0], atol=1e-15)
 

@@ -123,3 +123,30 @@ def test_the_reaching_task_segments_the_same_after_a_retargeting_too():
     assert len(before) == len(after) > 100
     assert [(s.phase, s.valid, s.reason, s.times.size) for s in before] == \
         [(s.phase, s.valid, s.reason, s.times.size) for s in after]
+
+
+def test_the_retarget_command_writes_the_robots_task_and_refuses_mixed_options(
+        tmp_path, capsys):
+    from motion_model.cli.commands import main
+    from motion_model.demo.robots import load_robot
+    out = tmp_path / 'panda_task.yaml'
+    assert main(['retarget', str(TASK), '--robot', 'panda', '-o', str(out)]) == 0
+    assert 'speeds x0.28, accelerations x0.25' in capsys.readouterr().out
+    written = TaskSpec.load(out)
+    expected = retargeted(TaskSpec.load(TASK), load_robot('panda').retarget,
+                          name='juggling_retargeted')
+    assert written.to_dict() == expected.to_dict()
+    # The same mapping from the options.
+    r = load_robot('panda').retarget
+    by_hand = tmp_path / 'by_hand.yaml'
+    assert main(['retarget', str(TASK), '-o', str(by_hand), '--velocity-scale', '0.28',
+                 '--acceleration-scale', '0.25', '--origin', *map(str, r.origin),
+                 '--to', *map(str, r.to)]) == 0
+    assert_allclose(TaskSpec.load(by_hand).retarget.scale, r.scale)
+    for options, message in (
+            (['--robot', 'panda', '--scale', '2'], '--robot gives the mapping'),
+            (['--scale', '2', '--velocity-scale', '0.5'], 'not both'),
+            ([], 'no mapping'),
+            (['--robot', 'planar'], 'has no retarget block')):
+        assert main(['retarget', str(TASK), '-o', str(tmp_path / 'x.yaml'), *options]) == 1
+        assert message in capsys.readouterr().err

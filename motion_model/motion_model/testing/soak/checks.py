@@ -1,8 +1,8 @@
 """The soak's limit checks: every plan the server sends, read back from its message.
 
 ROS-free (the messages are read, not imported): a ``trajectory_msgs/JointTrajectory`` is
-checked against the URDF's joint limits at its points (:func:`beyond_limits`) and, for
-information, between them as a controller interpolates it (:func:`interpolated_peaks`); a
+checked against the URDF's joint limits at its points (:func:`beyond_limits`) and between
+them as a controller interpolates it (:func:`interpolated_peaks`); a
 ``trajectory_msgs/MultiDOFJointTrajectory`` of the hand against the server's speed and
 acceleration bounds (:func:`hand_beyond_limits`).
 """
@@ -17,7 +17,13 @@ from motion_model.nodes._common import joint_trajectory_arrays
 import numpy as np
 
 __all__ = ['joint_trajectory_from_msg', 'beyond_limits', 'hand_beyond_limits',
-           'interpolated_peaks']
+           'interpolated_peaks', 'SPLINE_TOLERANCE_RAD', 'SPLINE_TOLERANCE_RATIO']
+
+#: A spline sample beyond a position limit by more than this [rad], or beyond a speed limit by
+#: more than this fraction of it, is a violation; below, it is the rounding of the message's
+#: doubles and of the spline's evaluation.
+SPLINE_TOLERANCE_RAD = 1e-9
+SPLINE_TOLERANCE_RATIO = 1e-6
 
 
 def joint_trajectory_from_msg(msg: Any, joint_names: Sequence[str]) -> robot.JointTrajectory:

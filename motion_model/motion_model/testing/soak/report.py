@@ -34,8 +34,9 @@ TARGETS = {
     'tracebacks': "no traceback in any node's log",
     'rss_growth': f'resident memory of every node grew by less than {RSS_GROWTH_LIMIT:.0%} '
                   'after the warm-up',
-    'beyond_limits': 'no joint trajectory point beyond the URDF limits, no hand plan point '
-                     "beyond the server's max_velocity or max_acceleration",
+    'beyond_limits': 'no joint trajectory point beyond the URDF limits, nor any sample of the '
+                     "controller's spline between the points, no hand plan point beyond the "
+                     "server's max_velocity or max_acceleration",
     'faults_injected': 'every fault kind injected at least once',
     'answers': 'every good model loaded, every corrupt one refused',
     'resumed': f'a catch within {RESUME_DEADLINE_S:g} s of the end of every fault, and tracker '
@@ -104,8 +105,10 @@ def targets(report: Dict[str, Any]) -> Dict[str, Dict[str, Any]]:
                        not any(report['tracebacks'].values())),
         'rss_growth': (max(growths) if growths else None,
                        bool(growths) and max(growths) < RSS_GROWTH_LIMIT and not missing_rss),
-        'beyond_limits': (report['limits']['points_beyond'],
+        'beyond_limits': (report['limits']['points_beyond']
+                          + report['limits']['interpolated_beyond_messages'],
                           report['limits']['points_beyond'] == 0
+                          and report['limits']['interpolated_beyond_messages'] == 0
                           and report['limits']['messages'] > 0),
         'faults_injected': (not_injected or 'all', not not_injected),
         'answers': (unanswered, unanswered == 0),
@@ -128,7 +131,7 @@ def table_lines(report: Dict[str, Any]) -> List[str]:
              f"{report['limits']['messages']} ({report['limits']['points']} points) and hand "
              f"plans {report['limits']['hand_messages']}, points beyond the limits "
              f"{report['limits']['points_beyond']}",
-             'interpolated between the points (informational): '
+             "the controller's spline between the points: "
              f"{report['limits']['interpolated_beyond_messages']} trajectories leave the "
              f"limits; peak speed {report['limits']['interpolated_speed_ratio']:.3f} of the "
              f"limit, position {report['limits']['interpolated_excursion_rad']:+.4f} rad "

@@ -17,7 +17,8 @@ from typing import Any, Callable, Dict, List, Sequence, Tuple
 from geometry_msgs.msg import PointStamped, PoseStamped, Vector3Stamped
 from motion_model.nodes._common import PHASE_QOS, RELIABLE
 from motion_model.testing.soak.checks import (beyond_limits, hand_beyond_limits,
-                                              interpolated_peaks)
+                                              interpolated_peaks, SPLINE_TOLERANCE_RAD,
+                                              SPLINE_TOLERANCE_RATIO)
 from motion_model.testing.soak.schedule import Fault
 from motion_model_interfaces.action import ExecuteTask
 from motion_model_interfaces.msg import PhaseEvent, WorldEvent
@@ -162,7 +163,8 @@ class Watcher:
         points, text = beyond_limits(msg, self.kinematics)
         if points:
             self._beyond(points, text)
-        # Informational: what a controller's interpolation between the points reaches.
+        # What a controller's spline between the points reaches: the server checks it too (at
+        # its controller_rate_hz), so a trajectory beyond the limits here fails the soak.
         peaks = interpolated_peaks(msg, self.kinematics)
         if peaks is not None:
             limits = self.limits
@@ -170,7 +172,7 @@ class Watcher:
                                                        peaks[0])
             limits['interpolated_speed_ratio'] = max(limits['interpolated_speed_ratio'],
                                                      peaks[1])
-            if peaks[0] > 0.0 or peaks[1] > 1.0:
+            if peaks[0] > SPLINE_TOLERANCE_RAD or peaks[1] > 1.0 + SPLINE_TOLERANCE_RATIO:
                 limits['interpolated_beyond_messages'] += 1
 
     def _on_hand_trajectory(self, msg: Any) -> None:
