@@ -43,6 +43,9 @@ def _nodes(context):
               'cycles': int(value('cycles'))}
     if task:
         server['task_file'] = task
+    if robot.retarget is not None:
+        server.update(loop_config.retargeted_workspace(
+            {**loop_config.yaml_parameters('trajectory_server'), **server}, robot.retarget))
     return [
         Node(package='motion_model', executable='juggling_world', name='juggling_world',
              parameters=[value('world_params'), world], output='screen'),

@@ -21,6 +21,7 @@ from motion_model.core.segmentation import TaskSpec
 from motion_model.demo.domain_ids import claim_domain_id, DomainIdError
 from motion_model.demo.robots import load_robot
 from motion_model.sim.world import WorldParams
+import numpy as np
 import yaml
 
 __all__ = ['config_dir', 'default_bag', 'default_task', 'yaml_parameters', 'loop_overrides',
@@ -86,7 +87,22 @@ def loop_overrides(model_path: pathlib.Path, seed: int, task: Optional[str] = No
     if definition.retarget is not None:
         world = {**world_parameters(), **overrides['juggling_world']}
         overrides['juggling_world'].update(retargeted_world(world, definition.retarget))
+        server = {**yaml_parameters('trajectory_server'), **overrides['trajectory_server']}
+        overrides['trajectory_server'].update(retargeted_workspace(server, definition.retarget))
     return overrides
+
+
+def retargeted_workspace(parameters: Dict[str, Any], retarget: Retarget) -> Dict[str, Any]:
+    """Return the server's workspace box moved with a retargeted task (none set: nothing).
+
+    The box of config/trajectory_server.yaml is the demonstrated task's, in its frame: the
+    retargeting maps its corners as it maps the task's points.
+    """
+    if 'workspace_min' not in parameters or 'workspace_max' not in parameters:
+        return {}
+    low, high = retarget.positions(np.array([parameters['workspace_min'],
+                                             parameters['workspace_max']], dtype=float))
+    return {'workspace_min': low.tolist(), 'workspace_max': high.tolist()}
 
 
 def world_parameters() -> Dict[str, Any]:

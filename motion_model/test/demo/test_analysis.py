@@ -357,3 +357,19 @@ def test_set_overrides_parse_as_ros_parameters():
     assert _override('juggling_world.names=[a, b]')[2] == ['a', 'b']
     with pytest.raises(argparse.ArgumentTypeError, match='NODE.NAME=VALUE'):
         _override('rate_hz=250')
+
+
+@pytest.mark.parametrize('name', ['planar', 'panda', 'ur5'])
+def test_the_servers_workspace_moves_with_a_retargeted_task(name):
+    # A box left in the demonstration's frame refuses every target of a robot's task.
+    import pathlib
+
+    from motion_model.demo.loop_config import loop_overrides, yaml_parameters
+    from motion_model.demo.robots import load_robot
+    server = {**yaml_parameters('trajectory_server'),
+              **loop_overrides(pathlib.Path('model.json'), 0, None, name)['trajectory_server']}
+    low, high = np.array(server['workspace_min']), np.array(server['workspace_max'])
+    retarget = load_robot(name).retarget
+    demonstrated = np.array([0.45, 0.0, 0.0])      # within the demonstrations' catches
+    point = demonstrated if retarget is None else retarget.positions(demonstrated)
+    assert np.all(low < point) and np.all(point < high), (low, point, high)
