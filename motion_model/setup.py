@@ -34,6 +34,7 @@ setup(
             'trajectory_server = motion_model.nodes.trajectory_server:main',
             'arm_sim = motion_model.nodes.arm_sim:main',
             'juggling_world = motion_model.nodes.juggling_world:main',
+            'reaching_world = motion_model.nodes.reaching_world:main',
             'juggling_sim = motion_model.demo.lockstep:main',
         ],
     },

@@ -32,6 +32,7 @@ from motion_model.demo.report_text import summary_line
 from motion_model.demo.run_log import save_log
 from motion_model.nodes.arm_sim import ArmSimNode
 from motion_model.nodes.juggling_world import JugglingWorldNode
+from motion_model.nodes.reaching_world import ReachingWorldNode
 from motion_model.nodes.trajectory_server import TrajectoryServerNode
 import rclpy
 from rclpy.event_handler import EventHandler
@@ -48,8 +49,10 @@ START_NS = 1_000 * 10 ** 9
 #: The executor's pass over what the loop's timers and subscriptions are not (services, actions)
 #: runs at most this often [simulated ns] (see :meth:`LockstepLoop.drain`).
 EXECUTOR_PERIOD_NS = 50 * 10 ** 6
-#: The loop's nodes, in the order they are built.
+#: The loop's nodes, in the order they are built (the world first: the task's, of WORLDS).
 NODES = ('juggling_world', 'arm_sim', 'trajectory_server')
+#: The world nodes a task can have.
+WORLDS = ('juggling_world', 'reaching_world')
 
 
 class LockstepError(Exception):
@@ -157,18 +160,22 @@ class LockstepLoop:
     mode : {'trajectory', 'stream'}
         What the monitor records the desired path from (the server's ``output_mode``; the
         overrides set the nodes' modes).
+    world : {'juggling_world', 'reaching_world'}
+        The task's world node.
     """
 
     def __init__(self, config_dir: pathlib.Path, overrides: Mapping[str, Mapping[str, Any]],
-                 domain: int, mode: str = 'trajectory') -> None:
+                 domain: int, mode: str = 'trajectory', world: str = 'juggling_world') -> None:
         self.context = rclpy.Context()
         rclpy.init(context=self.context, domain_id=domain)
         self.executor = SingleThreadedExecutor(context=self.context)
         self.now_ns = START_NS
         self._executor_due_ns = START_NS
         classes: Dict[str, Callable[..., Any]] = {
-            'juggling_world': JugglingWorldNode, 'arm_sim': ArmSimNode,
-            'trajectory_server': TrajectoryServerNode}
+            'juggling_world': JugglingWorldNode, 'reaching_world': ReachingWorldNode,
+            'arm_sim': ArmSimNode, 'trajectory_server': TrajectoryServerNode}
+        if world not in WORLDS:
+            raise LockstepError(f'world: expected one of {", ".join(WORLDS)}, got {world!r}')
         self.nodes: List[Any] = []
         self._dropped: List[Any] = []
         try:
@@ -181,9 +188,10 @@ class LockstepLoop:
                 'juggling_demo_monitor', context=self.context, start_parameter_services=False,
                 parameter_overrides=[Parameter('use_sim_time', value=True)])
             self.nodes.append(self._monitor_node)
-            self.recorder = Recorder(self._monitor_node, mode)
+            self.recorder = Recorder(self._monitor_node, mode,
+                                     needs_ball=world == 'juggling_world')
             self._clocks = [self._monitor_node.get_clock()]
-            for name in NODES:
+            for name in (world, *NODES[1:]):
                 # No parameter services: nobody outside sets them, and each of their six
                 # services would be one more entity in every wait set of the drain.
                 node = classes[name](context=self.context, start_parameter_services=False,
@@ -201,6 +209,7 @@ class LockstepLoop:
             self._direct = _Direct(self._ordered)
             # The nodes make no timers later (see _Direct).
             self._timer_handles = [t.handle for node in self.nodes for t in node.timers]
+            self.world = self.nodes[1]
         except BaseException:
             self.close()
             raise

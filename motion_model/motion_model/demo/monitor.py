@@ -46,10 +46,11 @@ class Recorder:
         from ``setpoint``.
     """
 
-    def __init__(self, node: Any, mode: str = 'trajectory') -> None:
+    def __init__(self, node: Any, mode: str = 'trajectory', needs_ball: bool = True) -> None:
         if mode not in ('trajectory', 'stream'):
             raise ValueError(f"mode: expected 'trajectory' or 'stream', got {mode!r}")
         self.mode = mode
+        self.needs_ball = needs_ball
 
         self.node = node
         # Streams: best effort (a slow monitor must never hold up the loop); marks: reliable.
@@ -128,7 +129,8 @@ class Recorder:
                 and graph.count_subscribers('events') >= 2       # server, monitor
                 and graph.count_subscribers('target') >= 1       # server
                 and graph.count_subscribers('phase') >= 2        # world, monitor
-                and bool(self.samples['ee_pose']) and bool(self.samples['ball']))
+                and bool(self.samples['ee_pose'])
+                and (bool(self.samples['ball']) or not self.needs_ball))
 
     def log(self, since: float = -math.inf) -> RunLog:
         """Return what was recorded from time ``since`` on [s] as a :class:`RunLog`."""

@@ -37,7 +37,7 @@ from typing import Any, Dict, List, Optional, Sequence, Tuple, TYPE_CHECKING
 from motion_model.core import ModelError, TaskModel
 from motion_model.core.execution import ExecutionError, TaskExecutor
 from motion_model.core.segmentation import retargeted, segment_recording, TaskSpec
-from motion_model.demo import loop_config, pictures
+from motion_model.demo import loop_config, pictures, reaching
 from motion_model.demo.metrics import (cycle_metrics, demonstrated_catch_range,
                                        min_toss_speed, quality_targets, summarize)
 from motion_model.demo.processes import cpu_seconds, NodeProcess
@@ -317,6 +317,68 @@ def _run_lockstep(args: argparse.Namespace, overrides: Dict[str, Dict[str, Any]]
         loop.close()
 
 
+def _run_reaching(args: argparse.Namespace, out: pathlib.Path,
+                  overrides: Dict[str, Dict[str, Any]], demos: Dict[str, Any], spec: TaskSpec,
+                  domain: int, started: float) -> int:
+    """Run the reaching task in lockstep with reaching_world; print and draw it (see reaching)."""
+    from motion_model.demo.lockstep import LockstepError, LockstepLoop
+
+    definition = load_robot(args.robot)
+    kinematics = loop_config.arm_kinematics(args.robot)
+    if kinematics.size < 6:
+        raise DemoError(f'the reaching task moves the hand in x, y and z: the {args.robot} arm '
+                        f'({kinematics.size} joints) cannot; use --robot panda or ur5')
+    if not args.lockstep:
+        print('reaching: runs in lockstep (one process, simulated time)')
+    world = {**loop_config.yaml_parameters('reaching_world'), 'seed': args.seed}
+    scaled = reaching.reaching_world_parameters(world, overrides['trajectory_server'],
+                                                definition.retarget)
+    nodes = {'reaching_world': {**world, **scaled['reaching_world']},
+             'arm_sim': overrides['arm_sim'], 'trajectory_server': scaled['trajectory_server']}
+    for node, name, value in args.set:
+        if node not in nodes:
+            raise DemoError(f'--set {node}.{name}: no such node; expected one of '
+                            f'{", ".join(nodes)}')
+        nodes[node][name] = value
+    t0 = time.monotonic()
+    try:
+        loop = LockstepLoop(loop_config.config_dir(), nodes, domain, world='reaching_world')
+    except LockstepError as error:
+        raise DemoError(f'lockstep: {error}') from None
+    INTERRUPT.deferred = True
+    try:
+        print(f'started reaching_world, arm_sim, trajectory_server in lockstep in '
+              f'{time.monotonic() - t0:.1f} s')
+        sim_started, run_started = loop.now, time.monotonic()
+        result = loop.execute(args.cycles, timeout_s=30.0)
+        run_time, simulated = time.monotonic() - run_started, loop.now - sim_started
+        trials = list(loop.world.trials)
+    except LockstepError as error:
+        raise DemoError(f'lockstep: {error}') from None
+    finally:
+        INTERRUPT.deferred = False
+        loop.close()
+    results = reaching.reach_results(trials, definition.retarget)
+    for r in results:
+        print(reaching.reach_line(r, args.cycles))
+    peaks = reaching.demonstrated_peak_speeds(demos.get('reach', []))
+    lines = reaching.summary_lines(results, peaks)
+    for line in lines:
+        print(line)
+    if not args.no_pictures and results:
+        png = out / 'reaching_speed_profiles.png'
+        reaching.plot_speed_profiles(png, results, demos.get('reach', [])[:20],
+                                     f'{args.robot}: {len(results)} reaches; ' + lines[0])
+        print(f'wrote {png}')
+    print(f'lockstep: {simulated:.1f} simulated s in {run_time:.1f} wall s; total '
+          f'{time.monotonic() - started:.1f} s')
+    refused = int(getattr(result, 'phases_refused', 0))
+    print(f'demo: reaches {len(results)}/{args.cycles}, jumps '
+          f'{sum(r.jumped for r in results)}, refused phases {refused}, server '
+          f'{"success" if result.success else "FAILED: " + result.message}')
+    return 0 if result.success and len(results) == args.cycles else 1
+
+
 def _run_processes(args: argparse.Namespace, overrides: Dict[str, Dict[str, Any]],
                    domain: int, log_dir: pathlib.Path, phase_order: Tuple[str, ...],
                    templates: Dict[str, Any], children: List[NodeProcess]
@@ -399,6 +461,9 @@ def run_loop(args: argparse.Namespace, out: pathlib.Path, model_path: pathlib.Pa
     """Juggle (processes or lockstep), print and draw what happened; return the exit code."""
     domain = args.domain_id
     spec = TaskSpec.load(args.task)
+    if reaching.is_reaching_task(spec):
+        return _run_reaching(args, out, loop_config.loop_overrides(
+            model_path, args.seed, args.task, args.robot), demos, spec, domain, started)
     templates = {}
     for name, phase_demos in demos.items():
         if phase_demos:

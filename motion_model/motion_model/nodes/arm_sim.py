@@ -381,7 +381,8 @@ class ArmSimNode(Node):
             arm.track(dt, lambda s: sample(base + s))
             if arm.setpoint_clamped:
                 self.get_logger().warning('the joint trajectory leaves the joint limits: '
-                                          'clamped', throttle_duration_sec=1.0)
+                                          f'clamped ({arm.clamp_detail})',
+                                          throttle_duration_sec=1.0)
             goal = self._goal
             if goal is not None and t >= goal.end_time:
                 goal.finish(True, '')

@@ -60,4 +60,7 @@ NODE_GRAPH: dict[str, Endpoints] = {
     'juggling_world': Endpoints(
         publishes=('events', 'ball', 'target'),
         subscribes=('ee_pose', 'phase')),
+    'reaching_world': Endpoints(
+        publishes=('target',),
+        subscribes=('phase', 'ee_pose', 'cartesian_trajectory')),
 }

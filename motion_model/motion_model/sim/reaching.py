@@ -44,7 +44,8 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 __all__ = ['PHASES', 'ONSET_FRACTION', 'ReachStyle', 'PhaseTruth', 'TrialTruth',
-           'ReachingRecording', 'ReachingDemonstrator', 'angles_to_quaternion', 'truth_to_dict']
+           'ReachingRecording', 'ReachingDemonstrator', 'angles_to_quaternion', 'truth_to_dict',
+           'double_step_path']
 
 FloatArray = NDArray[np.float64]
 #: Phase names of the reaching task, in order (as in config/reaching_task.yaml).
@@ -329,6 +330,60 @@ class ReachingRecording:
         chosen = [m for m in self.plan.movements if m is not left_out]
         p, v, a = self.plan.evaluate(t, chosen)
         return p[:, _POSITION], v[:, _POSITION], a[:, _POSITION]
+
+
+def double_step_path(times: ArrayLike, start: ArrayLike, target: ArrayLike,
+                     new_target: ArrayLike, jump_after_s: float,
+                     style: ReachStyle = ReachStyle(), duration_s: Optional[float] = None,
+                     scale: float = 1.0, time_scale: float = 1.0
+                     ) -> Tuple[FloatArray, FloatArray]:
+    """
+    Return the virtual person's hand for a double step: what they would do for the same jump.
+
+    As :class:`ReachingDemonstrator` does it, without the trial-to-trial scatter: a
+    minimum-jerk reach from ``start`` to ``target`` starting at time 0, and, the mean latency
+    after the jump, a second one from ``target`` to ``new_target`` superimposed on it (Flash
+    and Henis 1991), each with the style's skew and its mean duration for its distance.
+
+    Parameters
+    ----------
+    times : array_like, shape (k,)
+        Times after the reach's onset [s], increasing.
+    start, target, new_target : array_like, shape (3,)
+        The hand's start and the two targets [m].
+    jump_after_s : float
+        When the target jumped, after the onset [s].
+    style : ReachStyle
+        The person (durations, skew, latency).
+    duration_s : float, optional
+        The first movement's duration [s]; default the style's mean for its distance.
+    scale, time_scale : float
+        A retargeted task's: its lengths are the person's times ``scale``, its durations (and
+        the latency) times ``time_scale``.
+
+    Returns
+    -------
+    positions, velocities : ndarray, shape (k, 3)
+        [m], [m/s].
+    """
+    t = np.asarray(times, dtype=float)
+    p0, p1, p2 = (np.asarray(v, dtype=float).reshape(3) for v in (start, target, new_target))
+
+    def mean_duration(distance: float, low: float) -> float:
+        value = style.duration_base_s + style.duration_per_m * distance / scale
+        return time_scale * float(np.clip(value, low, _DURATION_RANGE[1]))
+
+    first_s = (mean_duration(float(np.linalg.norm(p1 - p0)), _DURATION_RANGE[0])
+               if duration_s is None else float(duration_s))
+    plan = _Plan(np.concatenate([p0, np.zeros(3)]))
+    zeros = np.zeros(3)
+    plan.add(0.0, first_s, np.concatenate([p1 - p0, zeros]), style.skew)
+    latency = time_scale * 0.5 * (style.latency_s[0] + style.latency_s[1])
+    plan.add(jump_after_s + latency, mean_duration(float(np.linalg.norm(p2 - p1)),
+                                                   _MIN_CORRECTION_S),
+             np.concatenate([p2 - p1, zeros]), style.skew)
+    p, v, _ = plan.evaluate(t)
+    return p[:, _POSITION], v[:, _POSITION]
 
 
 def angles_to_quaternion(angles: ArrayLike) -> FloatArray:

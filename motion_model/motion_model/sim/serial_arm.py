@@ -231,7 +231,19 @@ class SerialArm:
         self._q_ref, self._qd_ref = self._q.copy(), np.zeros(n)
         self._setpoint = self.ee_position
         self._clamped = False
+        #: What the last clamping changed (a joint, its reference and the limit it was set to).
+        self.clamp_detail = ''
         self._time = 0.0
+
+    def _clamp_detail(self, wanted: FloatArray, rate: FloatArray, q_d: FloatArray,
+                      qd_d: FloatArray) -> str:
+        """Say which joint's reference was clamped, to what and from what."""
+        names = self.kinematics.joint_names
+        parts = [f'{names[j]} position {wanted[j]:.5g} rad to {q_d[j]:.5g}'
+                 for j in np.flatnonzero(wanted != q_d)]
+        parts += [f'{names[j]} velocity {rate[j]:.5g} rad/s to {qd_d[j]:.5g}'
+                  for j in np.flatnonzero(rate != qd_d)]
+        return ', '.join(parts)
 
     # -- following --------------------------------------------------------------------------
     def track(self, dt: float, reference: JointReference) -> None:
@@ -267,6 +279,8 @@ class SerialArm:
             qd_d = np.minimum(np.maximum(rate, -vmax), vmax)
             if not clamped:
                 clamped = not (np.array_equal(q_d, wanted) and np.array_equal(qd_d, rate))
+                if clamped:
+                    self.clamp_detail = self._clamp_detail(wanted, rate, q_d, qd_d)
             self._substep(h, q_d, qd_d, rnea(q_d, qd_d, curve))
             self._q_ref, self._qd_ref = q_d, qd_d
         self._setpoint = self.kinematics.forward_pose(q_d)[0]
