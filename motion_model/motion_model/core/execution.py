@@ -681,7 +681,7 @@ class TaskExecutor:
                 if output.kind == 'end':
                     self._phase_ended(run, output)
                 else:
-                    self._phase_started(run, output)
+                    self._phase_started(run, output, t)
 
     def _phase_ended(self, run: Run, boundary: Boundary) -> None:
         self._notices.append(PhaseNotice('end', boundary.phase, self._phase_count - 1,
@@ -709,7 +709,14 @@ class TaskExecutor:
             return
         run.cycle += 1
 
-    def _phase_started(self, run: Run, boundary: Boundary) -> None:
+    def _phase_started(self, run: Run, boundary: Boundary, now: float) -> None:
+        late = now - boundary.time
+        if late > 1.5 / self.config.rate_hz and self._hold is not None:
+            # An end criterion with a hold (speed_above, speed_below) is known only this much
+            # after its boundary, and the arm went on with the phase before meanwhile: the new
+            # phase is planned from now, where the arm was sent, not from the past (a
+            # controller would skip into a trajectory stamped then, at any speed).
+            boundary = replace(boundary, time=now, position=self._hold.copy())
         try:
             plan, refused = self._new_plan(boundary)
         except ModelError as error:
@@ -724,6 +731,9 @@ class TaskExecutor:
             return
         self._plan = plan
         run.phase_started = True
+        if late > 1.5 / self.config.rate_hz:
+            # The machine's phase began at the boundary: its tau_complete at the plan's end.
+            self._machine.set_duration(plan.end_time - (now - late))
         self._notices.append(PhaseNotice('start', boundary.phase, self._phase_count,
                                          boundary.time, '', plan.phase.conditions,
                                          plan.conditions.copy()))

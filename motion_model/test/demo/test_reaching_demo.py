@@ -69,6 +69,9 @@ def test_the_reaching_demo_reaches_every_jumped_target_on_the_panda(tmp_path, do
     errors = [float(x.split('end error ')[1].split(' mm')[0]) for x in lines]
     assert max(errors) < 5.0, lines
     assert 'demo: reaches 3/3, jumps 3, refused phases 0, server success' in output
+    # A phase whose start is known late (an end criterion with a hold) is planned from then:
+    # a trajectory stamped in the past made the controller skip into it beyond the limits.
+    assert 'clamped' not in output
     assert (out / 'reaching_speed_profiles.png').stat().st_size > 10_000
 
 
