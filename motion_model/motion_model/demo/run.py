@@ -368,7 +368,9 @@ def _run_reaching(args: argparse.Namespace, out: pathlib.Path,
     if not args.no_pictures and results:
         png = out / 'reaching_speed_profiles.png'
         reaching.plot_speed_profiles(png, results, demos.get('reach', [])[:20],
-                                     f'{args.robot}: {len(results)} reaches; ' + lines[0])
+                                     f'{args.robot}: {len(results)} reaches, '
+                                     f'{sum(r.jumped for r in results)} target jumps; '
+                                     + lines[0].split(';')[0])
         print(f'wrote {png}')
     print(f'lockstep: {simulated:.1f} simulated s in {run_time:.1f} wall s; total '
           f'{time.monotonic() - started:.1f} s')

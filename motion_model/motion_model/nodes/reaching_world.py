@@ -8,7 +8,8 @@ reaches it jumps `jump_after_onset_s` after the phase's start, mostly sideways b
 point goes out. The trajectory server replans the running reach to it (eq. 10). When the
 `hold_phase` starts, the target goes out again: the hand holds where it reached. Every reach is
 kept in :attr:`ReachingWorldNode.trials` (when the target appeared and jumped, where it was,
-when the server's next plan came, where the hand ended), which ``motion-model demo --task
+when the server's next plan came, where the hand was at the reach's end and at the hold's
+end), which ``motion-model demo --task
 config/reaching_task.yaml --lockstep`` reports.
 """
 
@@ -16,6 +17,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 import math
+import time
 from typing import Any, List, Optional
 
 from geometry_msgs.msg import PointStamped, PoseStamped
@@ -65,11 +67,18 @@ class ReachTrial:
     jump_time: float = math.nan             # when the target jumped (NaN: it did not)
     new_target: Optional[np.ndarray] = None
     planned_after_jump: float = math.nan    # the server's first plan after the jump
-    ended: float = math.nan
-    end: Optional[np.ndarray] = None        # the hand at the phase's end [m]
+    #: The same two instants on the process's monotonic clock [s]: in lockstep (simulated time
+    #: stands still while the callbacks run) their difference is what the replan took.
+    jump_wall: float = math.nan
+    planned_wall: float = math.nan
+    ended: float = math.nan                 # the reach phase's end
+    end: Optional[np.ndarray] = None        # the hand there [m]
+    held: float = math.nan                  # the hold phase's end (the hand at rest before)
+    rest: Optional[np.ndarray] = None       # the hand there [m]: the reach's end point
     due_jump: float = math.nan              # when the jump is due (NaN: none)
     jump_to: Optional[np.ndarray] = field(default=None, repr=False)
-    #: The hand during the reach: rows (t [s], x, y, z [m]) as ee_pose stamped them.
+    #: The hand during the reach and the hold: rows (t [s], x, y, z [m]) as ee_pose stamped
+    #: them.
     path: List[tuple[float, float, float, float]] = field(default_factory=list, repr=False)
 
     @property
@@ -122,7 +131,7 @@ class ReachingWorldNode(Node):
     def _on_pose(self, data: bytes) -> None:
         pose = stamped_xyz(data, PoseStamped)
         self._hand = np.array([pose.x, pose.y, pose.z])
-        if self.trials and math.isnan(self.trials[-1].ended):
+        if self.trials and math.isnan(self.trials[-1].held):
             self.trials[-1].path.append(
                 (pose.stamp.sec + 1e-9 * pose.stamp.nanosec, pose.x, pose.y, pose.z))
 
@@ -149,6 +158,10 @@ class ReachingWorldNode(Node):
                 trial.due_jump = math.nan          # a reach over before its jump: none
         elif msg.phase == self._hold and msg.kind == PhaseEvent.START and self.trials:
             self._publish(self.trials[-1].final_target)
+        elif msg.phase == self._hold and msg.kind == PhaseEvent.END and self.trials:
+            trial = self.trials[-1]
+            if math.isnan(trial.held):
+                trial.held, trial.rest = now, hand
 
     def _jumped(self, target: np.ndarray) -> np.ndarray:
         """Return a jumped target: mostly sideways, towards the box's middle."""
@@ -166,6 +179,7 @@ class ReachingWorldNode(Node):
             trial.jump_time, trial.new_target = self._now(), trial.jump_to
             trial.due_jump = math.nan
             assert trial.new_target is not None
+            trial.jump_wall = time.monotonic()
             self._publish(trial.new_target)
 
     def _on_plan(self, msg: MultiDOFJointTrajectory) -> None:
@@ -174,7 +188,7 @@ class ReachingWorldNode(Node):
         trial = self.trials[-1]
         if not math.isnan(trial.jump_time) and math.isnan(trial.planned_after_jump):
             # Arrival: the target's move to the corrected plan, as the arm would get it.
-            trial.planned_after_jump = self._now()
+            trial.planned_after_jump, trial.planned_wall = self._now(), time.monotonic()
 
 
 def main(args: Optional[List[str]] = None) -> None:

@@ -31,18 +31,21 @@ def test_a_robot_that_moves_as_the_person_matches_the_persons_correction():
     path, _ = double_step_path(t, start, target, new_target, 0.2)
     assert np.allclose(path[0], start) and np.allclose(path[-1], new_target, atol=1e-9)
     trial = ReachTrial(10.0, start, target, jump_time=10.2, new_target=new_target,
-                       planned_after_jump=10.25, ended=11.2, end=path[-1] + [0.002, 0, 0],
+                       planned_after_jump=10.25, jump_wall=5.0, planned_wall=5.004, ended=11.0,
+                       end=path[-1], held=11.2, rest=path[-1] + [0.002, 0, 0],
                        path=[(10.0 + ti, *p) for ti, p in zip(t, path)])
     result, = reach_results([trial])
     assert result.jumped and result.person_rmse_m < 1e-9
     assert result.speed_correlation == pytest.approx(1.0)
     assert result.end_error_m == pytest.approx(0.002)
     assert result.latency_s == pytest.approx(0.05)
+    assert result.compute_s == pytest.approx(0.004)
     # Without the correction (the robot ignores the jump) it does not match.
     first, _ = double_step_path(t, start, target, target, 0.2)
     trial.path = [(10.0 + ti, *p) for ti, p in zip(t, first)]
     assert reach_results([trial])[0].person_rmse_m > 0.02
-    plain = ReachTrial(10.0, start, target, ended=11.2, end=target, path=trial.path)
+    plain = ReachTrial(10.0, start, target, ended=11.0, end=target, held=11.2, rest=target,
+                       path=trial.path)
     assert math.isnan(reach_results([plain])[0].latency_s)
 
 
@@ -66,8 +69,11 @@ def test_the_reaching_demo_reaches_every_jumped_target_on_the_panda(tmp_path, do
     assert run.returncode == 0, output[-5000:]
     lines = [line for line in output.splitlines() if line.startswith('reach ')]
     assert len(lines) == 3 and all('target jumped: corrected plan after' in x for x in lines)
-    errors = [float(x.split('end error ')[1].split(' mm')[0]) for x in lines]
-    assert max(errors) < 5.0, lines
+    # The replanned reach passes its final target within millimetres, still moving; after the
+    # hold the hand is within centimetres of it (the README's figures).
+    passing = [float(x.split('at the reach phase end ')[1].split(' mm')[0]) for x in lines]
+    resting = [float(x.split('end error ')[1].split(' mm')[0]) for x in lines]
+    assert max(passing) < 5.0 and max(resting) < 40.0, lines
     assert 'demo: reaches 3/3, jumps 3, refused phases 0, server success' in output
     # A phase whose start is known late (an end criterion with a hold) is planned from then:
     # a trajectory stamped in the past made the controller skip into it beyond the limits.
