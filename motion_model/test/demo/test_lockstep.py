@@ -119,3 +119,42 @@ def test_a_seeded_lockstep_run_is_exact_and_repeats(trained, model_path, domain_
         (p.time, p.phase, p.kind) for p in b.phases]
     assert runs[0][0].replans == runs[1][0].replans
     _check_targets(trained, model_path, a)
+
+
+@pytest.mark.parametrize('robot', ['panda', 'ur5'])
+def test_a_real_arm_juggles_the_retargeted_task_in_lockstep(robot, tmp_path, domain_id):
+    # As `motion-model demo --robot <robot> --lockstep` does it: the task scaled onto the arm,
+    # the recording mapped by it in training, the world's gravity and the server's workspace
+    # scaled with it; the arm from its real URDF, its orientation held.
+    import yaml
+
+    from motion_model.core.segmentation import retargeted, TaskSpec
+    from motion_model.demo.robots import load_robot
+    from motion_model.sim.demonstrator import VirtualDemonstrator
+    from motion_model.training import pipeline as training
+
+    definition = load_robot(robot)
+    spec = retargeted(TaskSpec.load(config_file('juggling_task.yaml')), definition.retarget,
+                      name=f'juggling_{robot}')
+    task = tmp_path / 'task.yaml'
+    task.write_text(yaml.safe_dump(spec.to_dict(), sort_keys=False))
+    recording = VirtualDemonstrator(seed=0).juggle(15)
+    # In the demonstration's units: training maps it by the task's retargeting.
+    data = training.Recording('virtual performer, seed 0', recording.times,
+                              recording.positions, tuple(tuple(e) for e in recording.events))
+    model = tmp_path / 'model.json'
+    training.train([data], spec).task_model.save(model)
+    overrides = loop_overrides(model, 0, str(task), robot)
+    loop = LockstepLoop(CONFIG, overrides, domain_id)
+    try:
+        result = loop.execute(CYCLES)
+        log = loop.recorder.log()
+        arm = loop.nodes[2]._arm
+    finally:
+        loop.close()
+    assert result.success and result.cycles_completed == CYCLES, result.message
+    assert int(result.phases_refused) == 0, result.refusals
+    assert [e.name for e in log.events] == ['toss', 'catch'] * CYCLES
+    summary = summarize(log, cycle_metrics(log, 'toss', {}), CYCLES)
+    assert summary.tracking_rms < 0.005
+    assert arm.kinematics.size == (7 if robot == 'panda' else 6)
