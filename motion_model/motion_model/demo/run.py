@@ -325,12 +325,18 @@ def _run_reaching(args: argparse.Namespace, out: pathlib.Path,
 
     definition = load_robot(args.robot)
     kinematics = loop_config.arm_kinematics(args.robot)
-    if kinematics.size < 6:
-        raise DemoError(f'the reaching task moves the hand in x, y and z: the {args.robot} arm '
-                        f'({kinematics.size} joints) cannot; use --robot panda or ur5')
+    planar = kinematics.size < 3
+    if planar and any('y' in p.variables for p in spec.phases):
+        raise DemoError(f'the task {spec.name!r} moves the hand in x, y and z: the '
+                        f'{args.robot} arm ({kinematics.size} joints) cannot; use --robot '
+                        'panda or ur5, or the x-z task config/reaching_task_xz.yaml')
     if not args.lockstep:
         print('reaching: runs in lockstep (one process, simulated time)')
     world = {**loop_config.yaml_parameters('reaching_world'), 'seed': args.seed}
+    if planar:
+        # Targets in the arm's plane.
+        world['target_min'] = [*world['target_min'][:1], 0.0, world['target_min'][2]]
+        world['target_max'] = [*world['target_max'][:1], 0.0, world['target_max'][2]]
     scaled = reaching.reaching_world_parameters(world, overrides['trajectory_server'],
                                                 definition.retarget)
     nodes = {'reaching_world': {**world, **scaled['reaching_world']},

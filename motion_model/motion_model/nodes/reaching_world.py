@@ -3,13 +3,13 @@
 The reaching task's world, as a centre-out experiment with double steps runs it: when the
 `reach_phase` starts (the server's ``phase`` START), a target appears at a random point of the
 box `target_min`..`target_max` (seeded) and goes out on ``target``; on a `jump_fraction` of the
-reaches it jumps `jump_after_onset_s` after the phase's start, mostly sideways by `jump_m`
-(as :class:`~motion_model.sim.reaching.ReachingDemonstrator`'s person saw them), and the new
-point goes out. The trajectory server replans the running reach to it (eq. 10). When the
-`hold_phase` starts, the target goes out again: the hand holds where it reached. Every reach is
-kept in :attr:`ReachingWorldNode.trials` (when the target appeared and jumped, where it was,
-when the server's next plan came, where the hand was at the reach's end and at the hold's
-end), which ``motion-model demo --task
+reaches it jumps `jump_after_onset_s` after the phase's start, mostly sideways by `jump_m` (as
+:class:`~motion_model.sim.reaching.ReachingDemonstrator`'s person saw them; up or down in a box
+flat in y, a planar arm's), and the new point goes out. The trajectory server replans the
+running reach to it (eq. 10). When the `hold_phase` starts, the target goes out again: the
+hand holds where it reached. Every reach is kept in :attr:`ReachingWorldNode.trials` (when the
+target appeared and jumped, where it was, when the server's next plan came, where the hand was
+at the reach's end and at the hold's end), which ``motion-model demo --task
 config/reaching_task.yaml --lockstep`` reports.
 """
 
@@ -169,6 +169,10 @@ class ReachingWorldNode(Node):
         side = 1.0 if target[1] < middle[1] else -1.0
         direction = np.array([0.0, side, float(self._rng.normal(0.0, 0.3))])
         size = float(self._rng.uniform(*self._jump_m))
+        if self._low[1] == self._high[1]:
+            # Targets in the x-z plane (a planar arm's task): up or down, towards the middle.
+            direction = np.array([float(self._rng.normal(0.0, 0.3)), 0.0,
+                                  1.0 if target[2] < middle[2] else -1.0])
         return target + size * direction / float(np.linalg.norm(direction))
 
     def _on_timer(self) -> None:

@@ -1,7 +1,8 @@
-"""The reaching demo: the reaching model on the Panda in lockstep, to targets that jump.
+"""The reaching demo: the reaching model on the Panda and the planar arm, to targets that jump.
 
 The model trained on the bundled reaching recording (retargeted onto the Panda as the demo
-does), ``motion-model demo --task config/reaching_task.yaml`` with every target jumping: each
+does; in the x-z plane for the planar arm), ``motion-model demo --task ...`` in lockstep with
+every target jumping: each
 reach must end at its final target, each jump must be followed by a corrected plan, and the
 report must hold the figures the README quotes. The metrics themselves are checked on a
 reach built by hand: a robot that moves exactly as the person would matches it.
@@ -49,19 +50,25 @@ def test_a_robot_that_moves_as_the_person_matches_the_persons_correction():
     assert math.isnan(reach_results([plain])[0].latency_s)
 
 
-def test_the_reaching_demo_reaches_every_jumped_target_on_the_panda(tmp_path, domain_id):
+@pytest.mark.parametrize('robot, task, rest_mm', [
+    ('panda', 'reaching_task.yaml', 40.0),          # the README: at most 32 mm over 20 reaches
+    ('planar', 'reaching_task_xz.yaml', 100.0),     # at most 69 mm
+])
+def test_the_reaching_demo_reaches_every_jumped_target(robot, task, rest_mm, tmp_path,
+                                                       domain_id):
     from motion_model.core.segmentation import retargeted, TaskSpec
     from motion_model.demo.robots import load_robot
     from motion_model.training.train_task import train_task
-    spec = retargeted(TaskSpec.load(config_file('reaching_task.yaml')),
-                      load_robot('panda').retarget, name='reaching_panda')
+    spec = TaskSpec.load(config_file(task))
+    definition = load_robot(robot)
+    if definition.retarget is not None:
+        spec = retargeted(spec, definition.retarget, name=f'{spec.name}_{robot}')
     model = tmp_path / 'model.json'
     train_task([BAG], spec, model, progress=False)
     out = tmp_path / 'out'
     run = subprocess.run(
-        [sys.executable, '-m', 'motion_model.cli', 'demo', '--task',
-         config_file('reaching_task.yaml'), '--bag', BAG,
-         '--model', str(model), '--robot', 'panda', '--lockstep', '--cycles', '3',
+        [sys.executable, '-m', 'motion_model.cli', 'demo', '--task', config_file(task),
+         '--bag', BAG, '--model', str(model), '--robot', robot, '--lockstep', '--cycles', '3',
          '--set', 'reaching_world.jump_fraction=1.0', '--out', str(out),
          '--domain-id', str(domain_id)],
         capture_output=True, text=True, timeout=500, env=dict(os.environ))
@@ -73,7 +80,7 @@ def test_the_reaching_demo_reaches_every_jumped_target_on_the_panda(tmp_path, do
     # hold the hand is within centimetres of it (the README's figures).
     passing = [float(x.split('at the reach phase end ')[1].split(' mm')[0]) for x in lines]
     resting = [float(x.split('end error ')[1].split(' mm')[0]) for x in lines]
-    assert max(passing) < 5.0 and max(resting) < 40.0, lines
+    assert max(passing) < 5.0 and max(resting) < rest_mm, lines
     assert 'demo: reaches 3/3, jumps 3, refused phases 0, server success' in output
     # A phase whose start is known late (an end criterion with a hold) is planned from then:
     # a trajectory stamped in the past made the controller skip into it beyond the limits.
@@ -89,4 +96,5 @@ def test_the_planar_arm_is_refused_for_a_3d_task(tmp_path, domain_id):
          '--domain-id', str(domain_id)],
         capture_output=True, text=True, timeout=300, env=dict(os.environ))
     assert run.returncode == 1
-    assert 'the planar arm (2 joints) cannot; use --robot panda or ur5' in run.stderr
+    assert ('the planar arm (2 joints) cannot; use --robot panda or ur5, or the x-z task '
+            'config/reaching_task_xz.yaml') in run.stderr
