@@ -34,6 +34,10 @@ NOT_RUN = {
                                                       'tested in test/training',
     'ros2 launch motion_model juggling_sim.launch.py model_file:=$PWD/model.json': 'in the apt '
         'section; the loop runs here with autostart:=false, and test_launch_files.py runs it',
+    'ros2 launch motion_model juggling_sim.launch.py robot:=panda':
+        "needs the Panda's model (`motion-model demo --robot panda` trains it); the Panda's "
+        'loop runs in test_lockstep.py with the parameters the launch file takes from the same '
+        'robot definition (loop_config), and the robot argument is in test_launch_files.py',
     'ros2 launch motion_model robot.launch.py model_file:=$PWD/model.json '
     'base_link:=panda_link0 tip_link:=panda_hand_tcp controller:=panda_arm_controller':
         'needs an arm; test_launch_files.py runs it with the planar arm on the simulated '
