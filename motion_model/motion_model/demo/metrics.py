@@ -15,12 +15,14 @@ from dataclasses import dataclass
 import math
 from typing import Dict, List, Mapping, NamedTuple, Optional, Sequence, Tuple
 
+from motion_model.core.segmentation import TaskSpec
 from motion_model.demo.run_log import AnalysisError, EventMark, FloatArray, PhaseMark, RunLog
 from motion_model.demo.shape import Demonstration, ShapeTemplate
 import numpy as np
 
 __all__ = [
-    'RELEASE_SLACK_S', 'MIN_TOSS_SPEED', 'RELEASE_SPEED_TOLERANCE', 'CATCH_SHARE', 'SHAPE_RATIO',
+    'RELEASE_SLACK_S', 'MIN_TOSS_SPEED', 'min_toss_speed', 'RELEASE_SPEED_TOLERANCE',
+    'CATCH_SHARE', 'SHAPE_RATIO',
     'PhaseInterval', 'phase_intervals', 'CycleMetrics', 'cycle_metrics', 'RunSummary',
     'summarize', 'demonstrated_catch_range', 'ReleaseSpeedCheck', 'CatchCheck', 'ShapeCheck',
     'QualityTargets', 'quality_targets',
@@ -198,6 +200,16 @@ def _release_and_outcome(log: RunLog, toss: Optional[PhaseInterval],
     return release, outcome
 
 
+def min_toss_speed(spec: TaskSpec) -> float:
+    """Return the upward release speed that counts as a toss [m/s], in the task's scale.
+
+    :data:`MIN_TOSS_SPEED` for the task as demonstrated; for one retargeted onto a robot, that
+    times its velocity scale.
+    """
+    retarget = spec.retarget
+    return MIN_TOSS_SPEED * (1.0 if retarget is None else retarget.velocity_scale)
+
+
 def cycle_metrics(log: RunLog, first_phase: str,
                   templates: Optional[Mapping[str, ShapeTemplate]] = None,
                   min_toss_speed: float = MIN_TOSS_SPEED) -> List[CycleMetrics]:
@@ -295,6 +307,9 @@ class RunSummary:
         Replans over the run.
     shape_distance : float
         Mean shape distance over every executed phase with a template [m].
+    refusals : tuple of str
+        The phase starts the server refused (the run went on with the next cycle), as it
+        reports them: ``'cycle <n>, <phase>: <why>'``.
 
     """
 
@@ -306,10 +321,11 @@ class RunSummary:
     tracking_rms: float
     replans: int
     shape_distance: float
+    refusals: Tuple[str, ...] = ()
 
 
 def summarize(log: RunLog, metrics: Sequence[CycleMetrics], cycles: int,
-              replans: Optional[int] = None) -> RunSummary:
+              replans: Optional[int] = None, refusals: Sequence[str] = ()) -> RunSummary:
     """
     Sum a run up.
 
@@ -323,6 +339,8 @@ def summarize(log: RunLog, metrics: Sequence[CycleMetrics], cycles: int,
         Cycles asked for (the denominators of the summary).
     replans : int, optional
         Replans reported by the server; default the replans observed in the log.
+    refusals : sequence of str
+        The phase starts the server reported refused (its result's ``refusals``).
 
     Returns
     -------
@@ -341,7 +359,8 @@ def summarize(log: RunLog, metrics: Sequence[CycleMetrics], cycles: int,
         cycles=cycles, completed=len(metrics), catches=sum(m.caught for m in metrics),
         tosses=sum(m.tossed for m in metrics), drops=sum(m.dropped for m in metrics),
         tracking_rms=float(np.sqrt(np.mean(norms ** 2))) if norms.size else math.nan,
-        replans=int(replans), shape_distance=float(np.mean(shapes)) if shapes else math.nan)
+        replans=int(replans), shape_distance=float(np.mean(shapes)) if shapes else math.nan,
+        refusals=tuple(str(r) for r in refusals))
 
 
 _AXES = {'x': 0, 'z': 1}

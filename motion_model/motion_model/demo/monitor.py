@@ -3,9 +3,8 @@
 It subscribes only what it reports: the hand (``ee_pose``), the desired path (in trajectory
 mode the server's ``cartesian_trajectory``, where a later message replaces the rest of the
 previous one from its first point's time; in stream mode ``setpoint``), the arm's
-``tracking_error``, the ``ball``, the ``phase`` marks and the world's ``events``. The
-arm's joint angles (for the GIF) are computed from the hand by inverse kinematics
-(:func:`motion_model.demo.pictures.with_joints_from_hand`), not recorded. The
+``tracking_error`` and ``joint_states`` (for the GIF), the ``ball``, the ``phase`` marks and
+the world's ``events``. The
 :class:`Recorder` serves both modes: on the :class:`Monitor`'s node, in a context of its own
 watching the processes, or on one more node of the lockstep simulation's executor.
 """
@@ -18,13 +17,14 @@ from typing import Any, Dict, List, Tuple
 
 from geometry_msgs.msg import PointStamped, PoseStamped, Vector3Stamped
 from motion_model.demo.run_log import EventMark, PhaseMark, RunLog, series
-from motion_model.nodes._common import default_executor
+from motion_model.nodes._common import default_executor, stamped_xyz
 from motion_model_interfaces.action import ExecuteTask
 from motion_model_interfaces.msg import PhaseEvent, WorldEvent
 import numpy as np
 import rclpy
 from rclpy.action import ActionClient
 from rclpy.qos import QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import MultiDOFJointTrajectory
 
 __all__ = ['Recorder', 'Monitor']
@@ -46,10 +46,11 @@ class Recorder:
         from ``setpoint``.
     """
 
-    def __init__(self, node: Any, mode: str = 'trajectory') -> None:
+    def __init__(self, node: Any, mode: str = 'trajectory', needs_ball: bool = True) -> None:
         if mode not in ('trajectory', 'stream'):
             raise ValueError(f"mode: expected 'trajectory' or 'stream', got {mode!r}")
         self.mode = mode
+        self.needs_ball = needs_ball
 
         self.node = node
         # Streams: best effort (a slow monitor must never hold up the loop); marks: reliable.
@@ -61,28 +62,33 @@ class Recorder:
         self.last_mark = time.monotonic()
         self._kinds = {PhaseEvent.START: 'start', PhaseEvent.END: 'end'}
         sub = node.create_subscription
-        sub(PoseStamped, 'ee_pose', self._recorder('ee_pose', lambda m: m.pose.position), stream)
+        # The streams serialized (raw): the recorder keeps a stamp and two numbers of each.
+        sub(PoseStamped, 'ee_pose', self._recorder('ee_pose', PoseStamped), stream, raw=True)
         if mode == 'stream':
-            sub(PoseStamped, 'setpoint', self._recorder('setpoint', lambda m: m.pose.position),
-                stream)
+            sub(PoseStamped, 'setpoint', self._recorder('setpoint', PoseStamped), stream,
+                raw=True)
         else:
             sub(MultiDOFJointTrajectory, 'cartesian_trajectory', self._on_plan, marks)
-        sub(Vector3Stamped, 'tracking_error',
-            self._recorder('tracking_error', lambda m: m.vector), stream)
-        sub(PointStamped, 'ball', self._recorder('ball', lambda m: m.point), stream)
+        sub(Vector3Stamped, 'tracking_error', self._recorder('tracking_error', Vector3Stamped),
+            stream, raw=True)
+        sub(PointStamped, 'ball', self._recorder('ball', PointStamped), stream, raw=True)
+        self.joint_rows: List[Tuple[float, ...]] = []
+        sub(JointState, 'joint_states', self._on_joints, stream)
         sub(PhaseEvent, 'phase', self._on_phase, marks)
         sub(WorldEvent, 'events', self._on_event, marks)
         self.action: Any = ActionClient(node, ExecuteTask, '/trajectory_server/execute_task')
         self.goal_type = ExecuteTask.Goal
 
-    def _recorder(self, topic: str, xyz_of: Any) -> Any:
+    def _recorder(self, topic: str, msg_type: Any) -> Any:
         rows = self.samples[topic]
 
-        def record(msg: Any) -> None:
-            stamp = msg.header.stamp
-            xyz = xyz_of(msg)
-            rows.append((stamp.sec + 1e-9 * stamp.nanosec, xyz.x, xyz.z))
+        def record(data: bytes) -> None:
+            sample = stamped_xyz(data, msg_type)
+            rows.append((sample.stamp.sec + 1e-9 * sample.stamp.nanosec, sample.x, sample.z))
         return record
+
+    def _on_joints(self, msg: Any) -> None:
+        self.joint_rows.append((self._time(msg.header), *msg.position))
 
     def _on_plan(self, msg: Any) -> None:
         """Record a Cartesian plan: it replaces the rest of the previous one from its start."""
@@ -123,7 +129,8 @@ class Recorder:
                 and graph.count_subscribers('events') >= 2       # server, monitor
                 and graph.count_subscribers('target') >= 1       # server
                 and graph.count_subscribers('phase') >= 2        # world, monitor
-                and bool(self.samples['ee_pose']) and bool(self.samples['ball']))
+                and bool(self.samples['ee_pose'])
+                and (bool(self.samples['ball']) or not self.needs_ball))
 
     def log(self, since: float = -math.inf) -> RunLog:
         """Return what was recorded from time ``since`` on [s] as a :class:`RunLog`."""
@@ -136,8 +143,12 @@ class Recorder:
             array = np.asarray(rows[first:], dtype=float).reshape(-1, 3)
             return series(array[:, 0], array[:, 1:], topic)
 
+        joint_rows = [row for row in self.joint_rows if row[0] >= since]
+        joints = np.asarray(joint_rows, dtype=float).reshape(len(joint_rows), -1)
         return RunLog(ee=xz('ee_pose'), setpoint=xz('setpoint'),
                       tracking_error=xz('tracking_error'), ball=xz('ball'),
+                      joints=series(joints[:, 0], joints[:, 1:], 'joints') if joint_rows
+                      else RunLog().joints,
                       phases=[PhaseMark(t, p, k, r) for t, p, k, r in self.phases
                               if k in ('start', 'end') and t >= since],
                       events=[EventMark(t, n, np.array(p), np.array(v))

@@ -12,7 +12,9 @@
    durations drawn from the demonstrations, records what it reports from a node of its own
    (:mod:`motion_model.demo.monitor`), prints a line per cycle, a line per quality target
    (:func:`motion_model.demo.metrics.quality_targets`: release speed, catch x, shape distance,
-   each with its target and ``met`` or ``NOT met``), and a summary whose last line reads
+   each with its target and ``met`` or ``NOT met``), the phase starts the server refused
+   (`refused phases: 0`, or their count and reasons: a refused phase costs its cycle's ball,
+   the server goes on with the next cycle), and a summary whose last line reads
    `demo: catches 19/20, tosses 20/20, tracking rms 4.1 mm, replans 37, shape distance 2.3 mm`.
 4. Writes out/demo_trajectories.png (the robot's paths over the demonstrations, like the paper's
    Fig. 3) and out/demo_juggling.gif.
@@ -34,16 +36,19 @@ from typing import Any, Dict, List, Optional, Sequence, Tuple, TYPE_CHECKING
 
 from motion_model.core import ModelError, TaskModel
 from motion_model.core.execution import ExecutionError, TaskExecutor
-from motion_model.core.segmentation import segment_recording, TaskSpec
-from motion_model.demo import loop_config, pictures
-from motion_model.demo.metrics import (cycle_metrics, demonstrated_catch_range, quality_targets,
-                                       summarize)
+from motion_model.core.segmentation import retargeted, segment_recording, TaskSpec
+from motion_model.demo import loop_config, pictures, reaching
+from motion_model.demo.metrics import (cycle_metrics, demonstrated_catch_range,
+                                       min_toss_speed, quality_targets, summarize)
 from motion_model.demo.processes import cpu_seconds, NodeProcess
-from motion_model.demo.report_text import cycle_line, summary_line, target_lines
+from motion_model.demo.report_text import cycle_line, refusal_line, summary_line, target_lines
+from motion_model.demo.robots import load_robot, RobotDefinition, RobotError
 from motion_model.demo.run_log import longest_gaps, save_log
 from motion_model.demo.shape import ShapeTemplate
-from motion_model.training.pipeline import load_recordings
+from motion_model.robot.joint_space import base_transform
+from motion_model.training.pipeline import load_recordings, retargeted_recording
 from motion_model.training.train_task import train_task, TRAINING_ERRORS
+import numpy as np
 import yaml
 
 if TYPE_CHECKING:
@@ -66,7 +71,14 @@ def _override(text: str) -> Tuple[str, str, Any]:
     node, dot, name = key.partition('.')
     if not (sep and dot and node and name):
         raise argparse.ArgumentTypeError(f'expected NODE.NAME=VALUE, got {text!r}')
-    return node, name, yaml.safe_load(value)
+    parsed = yaml.safe_load(value)
+    # A ROS parameter array has one type: [15, 7.5] is a double array, not a mixed list
+    # (rclpy and the YAML parameter files refuse those).
+    if (isinstance(parsed, list) and parsed
+            and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in parsed)
+            and any(isinstance(v, float) for v in parsed)):
+        parsed = [float(v) for v in parsed]
+    return node, name, parsed
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -75,6 +87,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--cycles', type=int, default=20, help='juggling cycles')
     parser.add_argument('--seed', type=int, default=0,
                         help="seed of the server's random targets and durations")
+    parser.add_argument('--robot', default='planar',
+                        help='the arm: a name of config/robots/ (planar, panda, ur5) or a '
+                        'robot definition YAML; a retargeted one juggles the task scaled onto '
+                        'it')
     parser.add_argument('--mode', choices=('trajectory', 'stream'), default='trajectory',
                         help='how the server sends the plan and the arm takes it: whole '
                         'phases (JointTrajectory) or the 200 Hz setpoint stream')
@@ -98,6 +114,31 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def _check(parser: argparse.ArgumentParser, args: argparse.Namespace) -> None:
     if args.cycles < 1:
         parser.error('--cycles must be at least 1')
+    try:
+        load_robot(args.robot)
+    except RobotError as error:
+        parser.error(f'--robot: {error}')
+
+
+def robot_task(args: argparse.Namespace, out: pathlib.Path) -> RobotDefinition:
+    """Point ``args.task`` at the task the robot runs: the demonstrated one, or retargeted.
+
+    A retargeted robot's task file is written to ``out/<robot>_task.yaml``: the demonstrated
+    task with every number scaled by its unit and the mapping recorded, which training applies
+    to the recording (:mod:`motion_model.core.retarget`).
+    """
+    definition = load_robot(args.robot)
+    if definition.retarget is not None:
+        spec = TaskSpec.load(args.task)
+        scaled = retargeted(spec, definition.retarget, name=f'{spec.name}_{definition.name}')
+        path = out / f'{definition.name}_task.yaml'
+        path.write_text(yaml.safe_dump(scaled.to_dict(), sort_keys=False))
+        r = definition.retarget
+        print(f'{definition.name}: the task retargeted ({path}): lengths x{r.scale:.3g}, '
+              f'durations x{r.time_scale:.3g}, speeds x{r.velocity_scale:.3g}, accelerations '
+              f'and gravity x{r.acceleration_scale:.3g}')
+        args.task = str(path)
+    return definition
 
 
 # -- 1. training -----------------------------------------------------------------------------
@@ -127,6 +168,8 @@ def demonstrations_from_bag(args: argparse.Namespace) -> Tuple[Dict[str, Any], T
     demos: Dict[str, List[Any]] = {p.name: [] for p in spec.phases}
     for rec in load_recordings([args.bag], pose_topic=spec.pose_topic,
                                events_topic=spec.events_topic, progress=False):
+        if spec.retarget is not None:
+            rec = retargeted_recording(rec, spec.retarget)       # as training maps it
         for segment in segment_recording(spec, rec.times, rec.positions, rec.events):
             if segment.valid:
                 demos[segment.phase].append((segment.times - segment.times[0],
@@ -201,11 +244,17 @@ def _print_cycles(recorder: Recorder, args: argparse.Namespace, phase_order: Tup
                   templates: Dict[str, ShapeTemplate], printed: int) -> int:
     """Print the line of every cycle finished since `printed`; return the new count."""
     starts = [t for t, p, k, _ in recorder.phases if p == phase_order[0] and k == 'start']
-    ends = sum(1 for _, p, k, _ in recorder.phases if p == phase_order[-1] and k == 'end')
-    while printed < min(ends, len(starts)):
+    # A cycle is over when its last phase ends, or when the next one starts (a cycle whose
+    # phase the server refused has no last phase).
+    finished = len(starts) - 1 if starts else 0
+    if starts and any(p == phase_order[-1] and k == 'end' and t >= starts[-1]
+                      for t, p, k, _ in recorder.phases):
+        finished = len(starts)
+    while printed < finished:
         # Only the finished cycle's window: the monitor must stay quick to keep up.
         window = recorder.log(since=starts[printed])
-        metrics = cycle_metrics(window, phase_order[0], templates)
+        metrics = cycle_metrics(window, phase_order[0], templates,
+                                min_toss_speed(TaskSpec.load(args.task)))
         printed += 1
         if metrics:
             print(cycle_line(dataclasses.replace(metrics[0], index=printed), args.cycles,
@@ -266,6 +315,76 @@ def _run_lockstep(args: argparse.Namespace, overrides: Dict[str, Dict[str, Any]]
     finally:
         INTERRUPT.deferred = False
         loop.close()
+
+
+def _run_reaching(args: argparse.Namespace, out: pathlib.Path,
+                  overrides: Dict[str, Dict[str, Any]], demos: Dict[str, Any], spec: TaskSpec,
+                  domain: int, started: float) -> int:
+    """Run the reaching task in lockstep with reaching_world; print and draw it (see reaching)."""
+    from motion_model.demo.lockstep import LockstepError, LockstepLoop
+
+    definition = load_robot(args.robot)
+    kinematics = loop_config.arm_kinematics(args.robot)
+    planar = kinematics.size < 3
+    if planar and any('y' in p.variables for p in spec.phases):
+        raise DemoError(f'the task {spec.name!r} moves the hand in x, y and z: the '
+                        f'{args.robot} arm ({kinematics.size} joints) cannot; use --robot '
+                        'panda or ur5, or the x-z task config/reaching_task_xz.yaml')
+    if not args.lockstep:
+        print('reaching: runs in lockstep (one process, simulated time)')
+    world = {**loop_config.yaml_parameters('reaching_world'), 'seed': args.seed}
+    if planar:
+        # Targets in the arm's plane.
+        world['target_min'] = [*world['target_min'][:1], 0.0, world['target_min'][2]]
+        world['target_max'] = [*world['target_max'][:1], 0.0, world['target_max'][2]]
+    scaled = reaching.reaching_world_parameters(world, overrides['trajectory_server'],
+                                                definition.retarget)
+    nodes = {'reaching_world': {**world, **scaled['reaching_world']},
+             'arm_sim': overrides['arm_sim'], 'trajectory_server': scaled['trajectory_server']}
+    for node, name, value in args.set:
+        if node not in nodes:
+            raise DemoError(f'--set {node}.{name}: no such node; expected one of '
+                            f'{", ".join(nodes)}')
+        nodes[node][name] = value
+    t0 = time.monotonic()
+    try:
+        loop = LockstepLoop(loop_config.config_dir(), nodes, domain, world='reaching_world')
+    except LockstepError as error:
+        raise DemoError(f'lockstep: {error}') from None
+    INTERRUPT.deferred = True
+    try:
+        print(f'started reaching_world, arm_sim, trajectory_server in lockstep in '
+              f'{time.monotonic() - t0:.1f} s')
+        sim_started, run_started = loop.now, time.monotonic()
+        result = loop.execute(args.cycles, timeout_s=30.0)
+        run_time, simulated = time.monotonic() - run_started, loop.now - sim_started
+        trials = list(loop.world.trials)
+    except LockstepError as error:
+        raise DemoError(f'lockstep: {error}') from None
+    finally:
+        INTERRUPT.deferred = False
+        loop.close()
+    results = reaching.reach_results(trials, definition.retarget)
+    for r in results:
+        print(reaching.reach_line(r, args.cycles))
+    peaks = reaching.demonstrated_peak_speeds(demos.get('reach', []))
+    lines = reaching.summary_lines(results, peaks)
+    for line in lines:
+        print(line)
+    if not args.no_pictures and results:
+        png = out / 'reaching_speed_profiles.png'
+        reaching.plot_speed_profiles(png, results, demos.get('reach', [])[:20],
+                                     f'{args.robot}: {len(results)} reaches, '
+                                     f'{sum(r.jumped for r in results)} target jumps; '
+                                     + lines[0].split(';')[0])
+        print(f'wrote {png}')
+    print(f'lockstep: {simulated:.1f} simulated s in {run_time:.1f} wall s; total '
+          f'{time.monotonic() - started:.1f} s')
+    refused = int(getattr(result, 'phases_refused', 0))
+    print(f'demo: reaches {len(results)}/{args.cycles}, jumps '
+          f'{sum(r.jumped for r in results)}, refused phases {refused}, server '
+          f'{"success" if result.success else "FAILED: " + result.message}')
+    return 0 if result.success and len(results) == args.cycles else 1
 
 
 def _run_processes(args: argparse.Namespace, overrides: Dict[str, Dict[str, Any]],
@@ -350,14 +469,16 @@ def run_loop(args: argparse.Namespace, out: pathlib.Path, model_path: pathlib.Pa
     """Juggle (processes or lockstep), print and draw what happened; return the exit code."""
     domain = args.domain_id
     spec = TaskSpec.load(args.task)
+    if reaching.is_reaching_task(spec):
+        return _run_reaching(args, out, loop_config.loop_overrides(
+            model_path, args.seed, args.task, args.robot), demos, spec, domain, started)
     templates = {}
     for name, phase_demos in demos.items():
         if phase_demos:
             # Cut as the robot's phase is cut (see demo.shape: one shape distance for both).
             templates[name] = ShapeTemplate.from_demonstrations(
                 name, phase_demos, end_radius=_end_radius(spec, name))
-    link_lengths, elbow = loop_config.arm_geometry()
-    overrides = loop_config.loop_overrides(model_path, args.seed, args.task)
+    overrides = loop_config.loop_overrides(model_path, args.seed, args.task, args.robot)
     overrides['trajectory_server']['output_mode'] = args.mode
     overrides['arm_sim']['input_mode'] = args.mode
     for node, name, value in args.set:
@@ -373,10 +494,12 @@ def run_loop(args: argparse.Namespace, out: pathlib.Path, model_path: pathlib.Pa
             args, overrides, domain, out / 'logs', phase_order, templates, children)
     INTERRUPT.check()
     save_log(out / 'demo_log.json', log)
-    metrics = cycle_metrics(log, phase_order[0], templates)
+    metrics = cycle_metrics(log, phase_order[0], templates,
+                            min_toss_speed(TaskSpec.load(args.task)))
     for m in metrics[printed:]:
         print(cycle_line(m, args.cycles, phase_order))
-    summary = summarize(log, metrics, args.cycles, replans=int(result.replans))
+    summary = summarize(log, metrics, args.cycles, replans=int(result.replans),
+                        refusals=result.refusals)
     t_pictures = time.monotonic()
     if not args.no_pictures and metrics:
         png = out / 'demo_trajectories.png'
@@ -386,14 +509,14 @@ def run_loop(args: argparse.Namespace, out: pathlib.Path, model_path: pathlib.Pa
             f'{summary.shape_distance * 1e3:.1f} mm'))
         shown = metrics[:max(1, args.gif_cycles)]
         gif = out / 'demo_juggling.gif'
-        frames = pictures.animate_run(gif, pictures.with_joints_from_hand(log, link_lengths,
-                                                                          elbow),
-                                      link_lengths, shown[0].start, shown[-1].end,
-                                      fps=args.fps, phase_order=phase_order)
+        frames = pictures.animate_run(gif, log, _chain(args.robot, overrides['arm_sim']),
+                                      shown[0].start, shown[-1].end, fps=args.fps,
+                                      phase_order=phase_order)
         print(f'wrote {png} and {gif} ({frames} frames, {gif.stat().st_size / 1e3:.0f} kB) in '
               f'{time.monotonic() - t_pictures:.1f} s')
     for line in _targets(spec, model_path, demos, templates, metrics, summary, args.cycles):
         print(line)
+    print(_joint_speed_line(log, args.robot))
     # In trajectory mode the desired path is a plan, not a stream: only the hand's gaps count.
     gaps = longest_gaps(log, ('setpoint', 'ee') if args.mode == 'stream' else ('ee',))
     print('longest gap between samples: ' + ', '.join(
@@ -405,11 +528,34 @@ def run_loop(args: argparse.Namespace, out: pathlib.Path, model_path: pathlib.Pa
     status = 'success' if result.success else 'FAILED'
     print(f'server: {status}: {result.message}; {result.cycles_completed} cycles completed; '
           f'run {run_time:.1f} s, total {time.monotonic() - started:.1f} s')
+    # A refused phase costs its cycle's ball, not the run: the server went on (exit 0).
+    print(refusal_line(summary))
     print(summary_line(summary))
     if not result.success:
         print(f'demo: the server did not complete the run: {result.message}', file=sys.stderr)
         return 1
     return 0
+
+
+def _joint_speed_line(log: Any, robot: str) -> str:
+    """Say how close the arm's joints came to their speed limits, from its joint_states."""
+    kinematics = loop_config.arm_kinematics(robot)
+    times, q = log.joints.times, log.joints.values
+    if times.size < 3 or q.shape[1] != kinematics.size:
+        return 'joint speeds: not measured (no joint_states of the arm)'
+    speed = np.abs(np.gradient(q, times, axis=0))
+    ratio = speed / kinematics.limits.velocity
+    k, j = np.unravel_index(int(np.argmax(ratio)), ratio.shape)
+    return (f'joint speeds: at most {ratio[k, j]:.2f} of the URDF limits ('
+            f'{kinematics.joint_names[j]} {speed[k, j]:.3g} rad/s, limit '
+            f'{kinematics.limits.velocity[j]:.4g} rad/s), from the joint_states of the arm')
+
+
+def _chain(robot: str, arm: Dict[str, Any]) -> Any:
+    """Return the arm's points in the task frame from its joints, for the GIF."""
+    kinematics = loop_config.arm_kinematics(robot)
+    rotation, translation = base_transform(arm.get('base_pose', [0.0] * 6))
+    return lambda q: kinematics.chain_points(q) @ rotation.T + translation
 
 
 def _end_radius(spec: TaskSpec, phase: str) -> Optional[float]:
@@ -451,6 +597,7 @@ def run(args: argparse.Namespace) -> int:
     signal.signal(signal.SIGINT, INTERRUPT.handle)
     signal.signal(signal.SIGTERM, INTERRUPT.handle)
     try:
+        robot_task(args, out)
         if args.model is None:
             model_path, demos, phase_order = train(args, out)
         else:

@@ -6,10 +6,11 @@ import re
 from motion_model.demo.metrics import (cycle_metrics, CycleMetrics, demonstrated_catch_range,
                                        quality_targets, summarize)
 from motion_model.demo.pictures import animate_run, arm_points, plot_trajectories
-from motion_model.demo.report_text import cycle_line, summary_line, target_lines
+from motion_model.demo.report_text import cycle_line, refusal_line, summary_line, target_lines
 from motion_model.demo.run_log import (AnalysisError, EventMark, load_log, longest_gaps,
                                        PhaseMark, RunLog, save_log, series)
 from motion_model.demo.shape import cut_at_end, ShapeTemplate
+from motion_model.robot import Kinematics, planar_arm_urdf
 from motion_model.sim.arm import forward_kinematics
 import numpy as np
 import pytest
@@ -130,6 +131,21 @@ def test_cycle_metrics_and_summary_line():
     assert '1 stray toss(es)' in cycle_line(first, 20, PHASES)
 
 
+def test_the_refused_phases_get_a_line_of_their_own():
+    log = _synthetic_run()
+    metrics = cycle_metrics(log, 'toss')
+    assert refusal_line(summarize(log, metrics, cycles=3)) == 'refused phases: 0'
+    refusals = ["cycle 3, catch: joint 'shoulder' speed 11.5 rad/s beyond its limit 10 rad/s",
+                'cycle 9, toss: cannot meet the limits']
+    summary = summarize(log, metrics, cycles=3, refusals=refusals)
+    assert summary.refusals == tuple(refusals)
+    assert refusal_line(summary) == (
+        "refused phases: 2 (cycle 3, catch: joint 'shoulder' speed 11.5 rad/s beyond its limit "
+        '10 rad/s; cycle 9, toss: cannot meet the limits)')
+    # The last line stays as it was.
+    assert summary_line(summary) == summary_line(summarize(log, metrics, cycles=3))
+
+
 def test_a_release_from_a_still_hand_is_no_toss():
     log = _synthetic_run()
     slow = [e._replace(velocity=np.array([0.0, 0.2])) if e.name == 'toss' else e
@@ -155,14 +171,21 @@ def test_an_unfinished_phase_and_an_empty_log():
         series([0, 1, 2], [[0, 0], [1, 1]], 'ee')
 
 
+def _planar_chain():
+    arm = Kinematics.from_urdf(planar_arm_urdf(), 'base_link', 'hand')
+    return arm.chain_points
+
+
 def test_arm_points_end_at_the_forward_kinematics():
     q = np.array([[0.3, -1.2], [1.0, -2.0]])
-    points = arm_points(q, (0.5, 0.45))
-    assert points.shape == (2, 3, 2)
+    points = arm_points(q, _planar_chain())
+    # Base, shoulder (at the base), elbow, hand.
+    assert points.shape == (2, 4, 2)
     for row, joint in zip(points, q):
         np.testing.assert_allclose(row[0], [0.0, 0.0])
-        assert np.linalg.norm(row[1]) == pytest.approx(0.5)
-        np.testing.assert_allclose(row[2], forward_kinematics(joint, (0.5, 0.45)), atol=1e-12)
+        np.testing.assert_allclose(row[1], [0.0, 0.0])
+        assert np.linalg.norm(row[2]) == pytest.approx(0.5)
+        np.testing.assert_allclose(row[3], forward_kinematics(joint, (0.5, 0.45)), atol=1e-12)
 
 
 def test_pictures_are_written(tmp_path):
@@ -174,14 +197,14 @@ def test_pictures_are_written(tmp_path):
     plot_trajectories(png, demos, log, PHASES, title='test')
     assert png.read_bytes()[:8] == b'\x89PNG\r\n\x1a\n'
     gif = tmp_path / 'juggling.gif'
-    frames = animate_run(gif, log, (0.5, 0.45), 0.0, 0.5, fps=10, size_px=120,
+    frames = animate_run(gif, log, _planar_chain(), 0.0, 0.5, fps=10, size_px=120,
                          phase_order=PHASES)
     assert frames == 5
     with Image.open(gif) as image:
         assert image.format == 'GIF' and image.size == (120, 120)
         assert image.n_frames == 5
     with pytest.raises(AnalysisError, match='no joint states'):
-        animate_run(gif, RunLog(), (0.5, 0.45), 0.0, 1.0)
+        animate_run(gif, RunLog(), _planar_chain(), 0.0, 1.0)
 
 
 def test_log_round_trip(tmp_path):
@@ -322,3 +345,31 @@ def test_the_demonstrated_catch_range_is_where_the_catch_phases_end():
     assert demonstrated_catch_range(demos) == (0.33, 0.52)
     with pytest.raises(AnalysisError, match='no catch demonstrations'):
         demonstrated_catch_range([])
+
+
+def test_set_overrides_parse_as_ros_parameters():
+    import argparse
+
+    from motion_model.demo.run import _override
+    assert _override('trajectory_server.acceleration_limits=[15, 7.5, 10]') == (
+        'trajectory_server', 'acceleration_limits', [15.0, 7.5, 10.0])
+    assert _override('arm_sim.rate_hz=250') == ('arm_sim', 'rate_hz', 250)
+    assert _override('juggling_world.names=[a, b]')[2] == ['a', 'b']
+    with pytest.raises(argparse.ArgumentTypeError, match='NODE.NAME=VALUE'):
+        _override('rate_hz=250')
+
+
+@pytest.mark.parametrize('name', ['planar', 'panda', 'ur5'])
+def test_the_servers_workspace_moves_with_a_retargeted_task(name):
+    # A box left in the demonstration's frame refuses every target of a robot's task.
+    import pathlib
+
+    from motion_model.demo.loop_config import loop_overrides, yaml_parameters
+    from motion_model.demo.robots import load_robot
+    server = {**yaml_parameters('trajectory_server'),
+              **loop_overrides(pathlib.Path('model.json'), 0, None, name)['trajectory_server']}
+    low, high = np.array(server['workspace_min']), np.array(server['workspace_max'])
+    retarget = load_robot(name).retarget
+    demonstrated = np.array([0.45, 0.0, 0.0])      # within the demonstrations' catches
+    point = demonstrated if retarget is None else retarget.positions(demonstrated)
+    assert np.all(low < point) and np.all(point < high), (low, point, high)

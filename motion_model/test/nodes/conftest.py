@@ -5,7 +5,7 @@ from motion_model.core.segmentation import TaskSpec
 from motion_model.sim.demonstrator import VirtualDemonstrator
 from motion_model.training import pipeline as training
 import pytest
-from ros_harness import config_file, RosProcess
+from ros_harness import config_file, robot_parameters, RosProcess
 
 
 @pytest.fixture(scope='session')
@@ -36,10 +36,12 @@ def juggling_loop(domain_id, tmp_path, model_file):
     world = RosProcess('juggling_world', domain_id, tmp_path,
                        params_file=config_file('juggling_world.yaml'),
                        params={'catch_height': _mean_condition(model_file, 'catch', 'end.z')})
-    home = [_mean_condition(model_file, 'toss', name) for name in ('start.x', 'start.z')]
+    x, z = (_mean_condition(model_file, 'toss', name) for name in ('start.x', 'start.z'))
+    home = [x, 0.0, z]
     arm = RosProcess('arm_sim', domain_id, tmp_path, params_file=config_file('arm_sim.yaml'),
                      params={'initial_position': home})
     server = RosProcess('trajectory_server', domain_id, tmp_path,
                         params_file=config_file('trajectory_server.yaml'),
-                        params={'model_file': model_file})
+                        params={**robot_parameters('trajectory_server'),
+                                'model_file': model_file})
     return world, arm, server

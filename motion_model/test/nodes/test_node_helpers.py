@@ -9,10 +9,11 @@ import math
 from builtin_interfaces.msg import Duration, Time
 from diagnostic_msgs.msg import DiagnosticStatus
 from motion_model import robot
-from motion_model.core.execution import ExecutorConfig, FinishedNotice, PhaseNotice
+from motion_model.core.execution import (ExecutorConfig, FinishedNotice, PhaseNotice,
+                                         RefusedNotice, TargetNotice)
 from motion_model.nodes import _server_parameters as server_parameters
 from motion_model.nodes._common import (chosen, fed, feeding, joint_trajectory_arrays, Param,
-                                        PHASE_QOS, STREAM_IN)
+                                        PHASE_QOS, stamped_xyz, STREAM_IN)
 from motion_model.nodes._messages import duration_msg, Epoch, ServerMessages
 from motion_model.nodes._server_diagnostics import ServerStats
 from motion_model_interfaces.msg import PhaseEvent
@@ -82,12 +83,20 @@ def test_the_server_table_feeds_executor_config():
         == fields - {'rate_hz', 'seed', 'max_time_scale'}
     # Each declared range lies within what ExecutorConfig accepts: the one validation is its.
     for p in table:
-        if p.feeds and p.bounds is not None:
+        if p.feeds == server_parameters.EXECUTOR and p.bounds is not None:
             for value in p.bounds:
                 ExecutorConfig(**{**fed(table, server_parameters.EXECUTOR, defaults),
                                   p.name: value, 'pose_silence_stop_s': 0.0,
                                   'tracking_error_stop_m': 0.0})
     assert server_parameters.OUTPUT_MODE in table
+    # The joint space's settings: every row that feeds them names a field, and its bounds pass.
+    settings = {f.name for f in dataclasses.fields(robot.JointSpaceSettings)}
+    joint_space = set(feeding(table, server_parameters.JOINT_SPACE))
+    assert joint_space and joint_space <= settings
+    for p in table:
+        if p.feeds == server_parameters.JOINT_SPACE and p.bounds is not None:
+            for value in p.bounds:
+                robot.JointSpaceSettings(**{p.name: value})
 
 
 def test_the_shared_qos_profiles():
@@ -213,3 +222,53 @@ def test_server_stats_count_and_report():
     waiting = ServerStats().status(0.0, 'active', 'x', True, '', None, 4, True, 0)
     assert waiting.message == 'active: waiting for the arm'
     assert {v.key: v.value for v in waiting.values}['cycle'] == '0'
+
+
+@pytest.mark.parametrize('frame_id', ['', 'w', 'world', 'abcdefg', 'abcdefgh', 'base_link/ü'])
+def test_a_serialized_stamped_message_is_read_without_rclpy_building_it(frame_id):
+    from geometry_msgs.msg import PointStamped, PoseStamped, Vector3Stamped
+    from rclpy.serialization import serialize_message
+
+    pose = PoseStamped()
+    pose.header.stamp.sec, pose.header.stamp.nanosec = 1_798_000_000, 123_456_789
+    pose.header.frame_id = frame_id
+    pose.pose.position.x, pose.pose.position.y, pose.pose.position.z = 0.5, -0.25, 1e-9
+    pose.pose.orientation.w = 1.0
+    point = PointStamped(header=pose.header)
+    point.point.x, point.point.y, point.point.z = 1.0, 2.0, -3.0
+    vector = Vector3Stamped(header=pose.header)
+    vector.vector.x, vector.vector.y, vector.vector.z = math.inf, -0.0, 7.5
+    for msg, xyz in ((pose, (0.5, -0.25, 1e-9)), (point, (1.0, 2.0, -3.0)),
+                     (vector, (math.inf, -0.0, 7.5))):
+        read = stamped_xyz(serialize_message(msg), type(msg))
+        # Alignment of the doubles after a frame id of any length, exactly.
+        assert (read.x, read.y, read.z) == xyz
+        assert read.frame_id == frame_id
+        assert (read.stamp.sec, read.stamp.nanosec) == (1_798_000_000, 123_456_789)
+
+
+def test_a_serialized_message_in_another_encoding_is_deserialized():
+    import struct
+
+    from geometry_msgs.msg import PoseStamped
+
+    # Big-endian CDR (encapsulation 0x0000), as another middleware may send it.
+    data = b'\x00\x00\x00\x00' + struct.pack('>iII', 5, 7, 6) + b'world\x00'
+    data += b'\x00' * ((4 - len(data)) % 8)
+    data += struct.pack('>7d', 0.5, 0.0, -0.1, 0.0, 0.0, 0.0, 1.0)
+    read = stamped_xyz(data, PoseStamped)
+    assert (read.stamp.sec, read.stamp.nanosec, read.frame_id) == (5, 7, 'world')
+    assert (read.x, read.y, read.z) == (0.5, 0.0, -0.1)
+
+
+def test_server_stats_count_refused_phases_and_targets():
+    stats = ServerStats()
+    stats.refused(RefusedNotice('catch', 1.0, 2, "joint 'shoulder': speed"))
+    stats.target(TargetNotice(1.5, (2.0, 0.0, 0.0), 'target [2.0, 0.0, 0.0] m is outside'))
+    stats.target(TargetNotice(1.6, (0.4, 0.0, -0.1), 'the landed ball', stale=True))
+    values = {v.key: v.value for v in stats.status(
+        2.0, 'active', 'joint_trajectory', True, 'm.json', 'toss', 3, False, 1).values}
+    assert values['phases_refused'] == '1' and values['limit_refusals'] == '1'
+    assert values['last_refusal'] == "catch: joint 'shoulder': speed"
+    assert values['targets_refused'] == '1' and values['stale_targets'] == '1'
+    assert values['last_target_refusal'] == 'target [2.0, 0.0, 0.0] m is outside'

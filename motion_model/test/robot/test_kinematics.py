@@ -84,12 +84,11 @@ def test_limits_match_arm_params_and_arm_sim_yaml(arm):
                            'effort': params.torque_limits}.items():
         assert_allclose(getattr(arm.limits, name), expected, rtol=1e-15)
     assert arm.limits.acceleration is None
-    # arm_sim takes its geometry and joint limits from this URDF: its YAML has none of them.
+    # arm_sim takes its geometry, masses and joint limits from this URDF: its YAML has none.
     for name in ('link_lengths', 'joint_lower', 'joint_upper', 'velocity_limits',
-                 'torque_limits'):
+                 'torque_limits', 'link_masses', 'tip_mass'):
         assert name not in config
-    assert tuple(config['link_masses']) == params.link_masses
-    assert config['tip_mass'] == params.tip_mass
+    assert config['robot_description_file'] == 'package://motion_model/urdf/planar_arm.urdf'
     # Stretched: the hand at the links' total length along +x.
     assert_allclose(arm.forward([0.0, 0.0]), [sum(params.link_lengths), 0.0, 0.0], atol=1e-15)
 
@@ -239,9 +238,15 @@ def test_joint_names_that_do_not_match_the_chain_are_refused(urdf_text):
 
 
 def test_unsupported_joints_and_bad_limits_are_refused(urdf_text):
+    planar = urdf_text.replace('name="elbow" type="revolute"', 'name="elbow" type="planar"')
+    with pytest.raises(ChainError, match="joint 'elbow' on the chain is of type 'planar'; "
+                                         'supported: revolute, continuous, prismatic'):
+        Kinematics.from_urdf(planar, 'base_link', 'hand')
     continuous = urdf_text.replace('name="elbow" type="revolute"',
-                                   'name="elbow" type="continuous"')
-    with pytest.raises(ChainError, match="joint 'elbow' on the chain is of type 'continuous'"):
+                                   'name="elbow" type="continuous"').replace(
+        '<limit lower="-3.0" upper="3.0" velocity="15.0" effort="40.0"/>', '')
+    with pytest.raises(ChainError, match="continuous joint 'elbow' has no <limit> with its "
+                                         'velocity and effort'):
         Kinematics.from_urdf(continuous, 'base_link', 'hand')
     no_speed = urdf_text.replace('velocity="15.0"', 'velocity="0"')
     with pytest.raises(ChainError, match=r"joint 'elbow': velocity limit 0.0: expected > 0"):

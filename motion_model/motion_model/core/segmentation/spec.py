@@ -48,6 +48,8 @@ from typing import (Any, Callable, ClassVar, Dict, List, Mapping, Optional, Sequ
                     Union)
 
 from motion_model.core.constraints import FREE_DURATION
+from motion_model.core.errors import InputError
+from motion_model.core.retarget import Retarget
 from motion_model.core.segmentation.errors import TaskSpecError
 import yaml
 
@@ -374,6 +376,10 @@ class TaskSpec:
         which boundary errors; None for a task file written by hand.
     source : str
         Where the spec was read from (for messages).
+    retarget : motion_model.core.retarget.Retarget, optional
+        The task is a demonstrated one scaled onto a robot (see
+        :func:`motion_model.core.segmentation.retargeted`): recordings are in the
+        demonstration's units and are mapped by it before they are segmented.
 
     """
 
@@ -389,6 +395,7 @@ class TaskSpec:
     targets: Dict[str, Optional[Point]] = field(default_factory=dict, hash=False)
     learned: Optional[Dict[str, Any]] = field(default=None, hash=False)
     source: str = '<memory>'
+    retarget: Optional[Retarget] = None
 
     @property
     def phase_names(self) -> Tuple[str, ...]:
@@ -469,6 +476,7 @@ class TaskSpec:
             'targets': {name: None if point is None else _point_to_dict(point)
                         for name, point in self.targets.items()},
             'phases': [_phase_to_dict(p) for p in self.phases],
+            **({} if self.retarget is None else {'retarget': self.retarget.to_dict()}),
             **({'learned': copy.deepcopy(self.learned)} if self.learned is not None else {}),
         }
 
@@ -547,6 +555,10 @@ TASK_KEYS: Tuple[Key, ...] = (
         'or a phase name.', default={}),
     Key('phases', 'list', 'The phases in order, unique names (see `phases[]`).',
         required=True),
+    Key('retarget', 'mapping', 'The task is a demonstrated one scaled onto a robot: '
+        '`{scale, time_scale, origin: [x, y, z], to: [x, y, z]}` (`motion-model retarget` '
+        'writes it, with every number of the file scaled by its unit); recordings are in the '
+        "demonstration's units and are mapped by it before they are segmented."),
     Key('learned', 'mapping', 'Written by `motion-model learn-segmentation`: how the end '
         'criteria were learned (see `learned`); absent in a file written by hand.'),
 )
@@ -1159,9 +1171,15 @@ def _parse_task(data: Any, source: str, slot_parser: Optional[SlotParser] = None
     if clash:
         raise (where / 'targets').error(f'{", ".join(clash)}: a target may not share a name '
                                         'with a phase')
+    retarget = None
+    if top.get('retarget') is not None:
+        try:
+            retarget = Retarget.from_dict(top['retarget'])
+        except InputError as error:
+            raise (where / 'retarget').error(str(error)) from None
     learned = (_parse_learned(top['learned'], where / 'learned', names)
                if 'learned' in top else None)
     return TaskSpec(name=name, phases=phases, frame=frame, cyclic=cyclic, n_samples=n_samples,
                     pose_topic=pose_topic, events_topic=events_topic,
                     target_topics=target_topics, filter_spec=filter_spec,
-                    targets=targets, learned=learned, source=source)
+                    targets=targets, learned=learned, source=source, retarget=retarget)
