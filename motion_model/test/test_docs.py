@@ -137,7 +137,10 @@ def test_readme_library_lines_run():
 
 
 def test_readme_motion_model_commands_run(tmp_path):
-    """Run the README's `motion-model ...` lines as shown, from a copy of the repository root."""
+    """Run the README's `motion-model ...` lines as shown, from a copy of the repository root.
+
+    A demo runs two cycles instead of its twenty.
+    """
     from ros_harness import executable
 
     lines = [line for block in _readme_blocks('bash') for line in block.splitlines()
@@ -147,6 +150,10 @@ def test_readme_motion_model_commands_run(tmp_path):
         (tmp_path / name).symlink_to(REPO / name)
     for line in lines:
         argv = shlex.split(line.split('#', 1)[0])
+        if argv[1] == 'demo':
+            # As shown, but for two cycles (the last --cycles wins): the whole command runs,
+            # training and pictures included; the 20-cycle figures are the README's tables.
+            argv += ['--cycles', '2']
         result = subprocess.run([executable('motion-model'), *argv[1:]], cwd=tmp_path,
                                 capture_output=True, text=True, timeout=240)
         assert result.returncode == 0, f'{line}\n{result.stdout}\n{result.stderr}'
