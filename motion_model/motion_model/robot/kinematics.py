@@ -389,10 +389,14 @@ class Kinematics:
             Its axes in ``base_link`` (columns).
 
         """
+        placement = self._tip_placement(q)
+        return self._in_base(np.asarray(placement.translation), np.asarray(placement.rotation))
+
+    def _tip_placement(self, q: ArrayLike) -> Any:
+        """Run pinocchio's forward kinematics at ``q``; return the tip's world placement."""
         pin = self._pin
         pin.forwardKinematics(self._model, self._data, self._pin_q(_array(q, (self._n,), 'q')))
-        placement = pin.updateFramePlacement(self._model, self._data, self._tip)
-        return self._in_base(np.asarray(placement.translation), np.asarray(placement.rotation))
+        return pin.updateFramePlacement(self._model, self._data, self._tip)
 
     def _in_base(self, position: FloatArray, rotation: FloatArray) -> tuple[FloatArray,
                                                                             FloatArray]:
@@ -418,9 +422,7 @@ class Kinematics:
             In ``base_link`` [m], from the base to the tip.
 
         """
-        pin = self._pin
-        pin.forwardKinematics(self._model, self._data, self._pin_q(_array(q, (self._n,), 'q')))
-        tip = np.asarray(pin.updateFramePlacement(self._model, self._data, self._tip).translation)
+        tip = np.asarray(self._tip_placement(q).translation)
         # The reduced model holds the chain's joints alone, in its order from the base.
         joints = [np.asarray(self._data.oMi[j].translation)
                   for j in range(1, self._model.njoints)]

@@ -20,7 +20,7 @@ from motion_model.sim.world import GRAVITY
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-__all__ = ['ArmParams', 'PlanarArm', 'StreamAcceleration', 'forward_kinematics',
+__all__ = ['ArmParams', 'PlanarArm', 'forward_kinematics',
            'inverse_kinematics', 'jacobian']
 
 FloatArray = NDArray[np.float64]
@@ -707,62 +707,6 @@ class PlanarArm:
         if not lower[1] <= n2 <= upper[1]:
             n2, v2 = min(max(n2, lower[1]), upper[1]), 0.0
         return n1, n2, v1, v2, t1, t2, (v1 - w1) / h, (v2 - w2) / h
-
-
-class StreamAcceleration:
-    """
-    The acceleration of a stamped velocity stream, for a controller's feed-forward.
-
-    What a Cartesian controller that follows a pose and twist stream can know of the
-    acceleration: the difference of successive velocities over their stamps' interval (the
-    acceleration half an interval ago), low-passed with time constant ``time_constant_s``
-    against the jitter of a real stream.  A gap longer than ``max_gap_s`` (or a stamp that
-    goes back) starts the estimate afresh at zero: the velocity before it is too old to
-    difference.
-
-    Parameters
-    ----------
-    time_constant_s : float
-        Time constant of the first-order low-pass [s], >= 0 (0: the raw differences).
-    max_gap_s : float
-        Longest stamp interval that is differenced [s], >= 0.
-
-    """
-
-    def __init__(self, time_constant_s: float, max_gap_s: float) -> None:
-        if not (math.isfinite(time_constant_s) and time_constant_s >= 0.0):
-            raise ParameterError(f'time_constant_s: expected >= 0 [s], got {time_constant_s}')
-        if not (math.isfinite(max_gap_s) and max_gap_s >= 0.0):
-            raise ParameterError(f'max_gap_s: expected >= 0 [s], got {max_gap_s}')
-        self.time_constant_s = time_constant_s
-        self.max_gap_s = max_gap_s
-        self.reset()
-
-    def reset(self) -> None:
-        """Forget the stream: zero acceleration until two velocities have come."""
-        self._time = -math.inf
-        self._velocity = np.zeros(2)
-        self._acceleration = np.zeros(2)
-
-    @property
-    def acceleration(self) -> FloatArray:
-        """Return the estimate (2,) [m/s^2] (zero before two velocities close enough)."""
-        return self._acceleration.copy()
-
-    def update(self, t: float, velocity: ArrayLike) -> None:
-        """Take the velocity (2,) [m/s] stamped ``t`` [s]; a stamp seen before is ignored."""
-        v = _vector(velocity, 'velocity')
-        gap = t - self._time
-        if gap == 0.0:
-            return
-        if 0.0 < gap <= self.max_gap_s:
-            raw = (v - self._velocity) / gap
-            tau = self.time_constant_s
-            share = 1.0 - math.exp(-gap / tau) if tau > 0.0 else 1.0
-            self._acceleration = self._acceleration + share * (raw - self._acceleration)
-        else:
-            self._acceleration = np.zeros(2)
-        self._time, self._velocity = t, v
 
 
 def _hermite(q0: FloatArray, qd0: FloatArray, q1: FloatArray, qd1: FloatArray, dt: float,

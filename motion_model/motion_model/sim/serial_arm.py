@@ -394,34 +394,37 @@ class StreamAcceleration:
         Time constant of the first-order low-pass [s], >= 0 (0: the raw differences).
     max_gap_s : float
         Longest stamp interval that is differenced [s], >= 0.
+    size : int
+        Components of the velocity (3: a hand in space; 2: in a plane).
 
     """
 
-    def __init__(self, time_constant_s: float, max_gap_s: float) -> None:
+    def __init__(self, time_constant_s: float, max_gap_s: float, size: int = 3) -> None:
         if not (math.isfinite(time_constant_s) and time_constant_s >= 0.0):
             raise ParameterError(f'time_constant_s: expected >= 0 [s], got {time_constant_s}')
         if not (math.isfinite(max_gap_s) and max_gap_s >= 0.0):
             raise ParameterError(f'max_gap_s: expected >= 0 [s], got {max_gap_s}')
         self.time_constant_s = time_constant_s
         self.max_gap_s = max_gap_s
+        self.size = size
         self.reset()
 
     def reset(self) -> None:
         """Forget the stream: zero acceleration until two velocities have come."""
         self._time = -math.inf
-        self._velocity = np.zeros(3)
-        self._acceleration = np.zeros(3)
+        self._velocity = np.zeros(self.size)
+        self._acceleration = np.zeros(self.size)
 
     @property
     def acceleration(self) -> FloatArray:
-        """Return the estimate (3,) [m/s^2] (zero before two velocities close enough)."""
+        """Return the estimate (size,) [m/s^2] (zero before two velocities close enough)."""
         return self._acceleration.copy()
 
     def update(self, t: float, velocity: ArrayLike) -> None:
-        """Take the velocity (3,) [m/s] stamped ``t`` [s]; a stamp seen before is ignored."""
+        """Take the velocity (size,) [m/s] stamped ``t`` [s]; a stamp seen before is ignored."""
         v = np.asarray(velocity, dtype=float)
-        if v.shape != (3,) or not np.all(np.isfinite(v)):
-            raise ParameterError(f'velocity: expected three finite values [m/s], got '
+        if v.shape != (self.size,) or not np.all(np.isfinite(v)):
+            raise ParameterError(f'velocity: expected {self.size} finite values [m/s], got '
                                  f'{np.asarray(velocity).tolist()}')
         gap = t - self._time
         if gap == 0.0:
@@ -432,5 +435,5 @@ class StreamAcceleration:
             share = 1.0 - math.exp(-gap / tau) if tau > 0.0 else 1.0
             self._acceleration = self._acceleration + share * (raw - self._acceleration)
         else:
-            self._acceleration = np.zeros(3)
+            self._acceleration = np.zeros(self.size)
         self._time, self._velocity = t, v

@@ -3,8 +3,9 @@
 import math
 
 from motion_model.sim.arm import (
-    ArmParams, forward_kinematics, inverse_kinematics, jacobian, PlanarArm, StreamAcceleration)
+    ArmParams, forward_kinematics, inverse_kinematics, jacobian, PlanarArm)
 from motion_model.sim.errors import ParameterError, UnreachableError
+from motion_model.sim.serial_arm import StreamAcceleration
 from motion_model.sim.world import BallState, JugglingWorld, WorldParams
 import numpy as np
 from numpy.testing import assert_allclose
@@ -311,12 +312,12 @@ def test_a_toss_stream_with_its_acceleration_fed_forward_keeps_the_hand_speed():
     assert without > 0.12, without
     # The acceleration from successive velocities by their stamps, raw or low-passed.
     for time_constant in (0.0, 0.005):
-        with_it = _toss_velocity_error(StreamAcceleration(time_constant, 0.05))
+        with_it = _toss_velocity_error(StreamAcceleration(time_constant, 0.05, size=2))
         assert with_it < 0.5 * without, (time_constant, with_it, without)
 
 
 def test_stream_acceleration_differences_velocities_by_their_stamps():
-    raw = StreamAcceleration(0.0, 0.05)
+    raw = StreamAcceleration(0.0, 0.05, size=2)
     assert_allclose(raw.acceleration, [0.0, 0.0])
     for k in range(5):
         raw.update(1.0 + 0.005 * k, [0.0, 2.0 + 0.05 * k])     # 10 m/s^2 up
@@ -324,7 +325,7 @@ def test_stream_acceleration_differences_velocities_by_their_stamps():
     raw.update(1.02, [0.0, 99.0])       # a stamp seen before: ignored
     assert_allclose(raw.acceleration, [0.0, 10.0], atol=1e-9)
     # The low-pass converges to a steady acceleration, and lags a change.
-    smooth = StreamAcceleration(0.005, 0.05)
+    smooth = StreamAcceleration(0.005, 0.05, size=2)
     smooth.update(1.0, [0.0, 0.0])
     smooth.update(1.005, [0.05, 0.0])
     assert 0.0 < smooth.acceleration[0] < 10.0
@@ -339,7 +340,7 @@ def test_stream_acceleration_differences_velocities_by_their_stamps():
     smooth.update(1.2, [0.0, 0.0])
     assert_allclose(smooth.acceleration, [0.0, 0.0])
     with pytest.raises(ParameterError, match='time_constant_s'):
-        StreamAcceleration(-1.0, 0.05)
+        StreamAcceleration(-1.0, 0.05, size=2)
 
 
 def test_arm_in_the_loop_tosses_and_catches():
