@@ -239,15 +239,27 @@ def test_a_sustained_tracking_error_stops_the_run_and_holds(
             # The stream goes on at the last setpoint before the stop, with zero velocity.
             stopped = stamp(joints.messages[-1])      # the hold's stamp: when it stopped
             spin_for(ros_node, 0.3)
-            before = [m for m in setpoints.messages if stamp(m) < stopped]
-            after = [m for m in setpoints.messages if stamp(m) > stopped]
-            held = [m for m in velocities.messages if stamp(m) > stopped]
-            assert before and len(after) > 20 and len(held) > 20
+            # A setpoint is stamped with its row's time, up to half a period ahead of the tick
+            # that sent it: the run's last one can be stamped after the stop.  So the hold is
+            # found in the order sent: the first setpoint from the stop on whose velocity
+            # (published with it, the same stamp) is zero.
+            twist = {stamp(m): m.twist.linear for m in velocities.messages}
+
+            def still(m):
+                v = twist.get(stamp(m))
+                return v is not None and v.x == v.z == 0.0
+
+            hold = next(i for i, m in enumerate(setpoints.messages)
+                        if stamp(m) >= stopped and still(m))
+            before, after = setpoints.messages[:hold], setpoints.messages[hold:]
+            assert before and len(after) > 20
             last = before[-1].pose.position
             for m in after:
                 assert_allclose([m.pose.position.x, m.pose.position.z], [last.x, last.z],
                                 atol=1e-9)
-            assert all(m.twist.linear.x == m.twist.linear.z == 0.0 for m in held)
+            # Every velocity published with them is zero (the last may still be on its way).
+            assert sum(still(m) for m in after) >= len(after) - 2
+            assert all(still(m) for m in after if stamp(m) in twist)
         # It waits for a new goal, and takes one.
         size['z'] = 0.0
         assert send_goal(ros_node, proc, client, phase='down').accepted
