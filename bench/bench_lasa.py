@@ -55,7 +55,7 @@ import itertools
 import pathlib
 import sys
 import time
-from typing import Callable, Optional
+from typing import Callable
 
 from benchlib import Row
 from motion_model.core.basis import decode, encode, evaluate, resample, tau_grid
@@ -278,7 +278,7 @@ def coverage(demos: list[tuple[np.ndarray, np.ndarray]], starts: np.ndarray,
     return inside, counted
 
 
-def evaluate_shape(shape: str, timed: Optional[Timed],
+def evaluate_shape(shape: str, timed: Timed | None,
                    fitters: dict[str, Fitter]) -> dict[str, float]:
     """Mean leave-one-out point error [mm] of every method on one shape (same folds)."""
     demos = load(shape)
@@ -488,7 +488,7 @@ def _wilcoxon(ours: np.ndarray, other: np.ndarray) -> str:
 
 
 def run_few(shapes: tuple[str, ...] = SHAPES,
-            others: Optional[tuple[str, ...]] = None) -> list[Row]:
+            others: tuple[str, ...] | None = None) -> list[Row]:
     """Run the few-demonstration rows alone: K = 1, 2, 3, 5 on the 10 shapes and the others."""
     fitters = few_fitters()
     names = shapes + (_other_shapes() if others is None else others)
@@ -496,7 +496,7 @@ def run_few(shapes: tuple[str, ...] = SHAPES,
 
 
 def run(shapes: tuple[str, ...] = SHAPES,
-        others: Optional[tuple[str, ...]] = None) -> list[Row]:
+        others: tuple[str, ...] | None = None) -> list[Row]:
     """Compare all methods on the bench's 10 shapes and the dataset's others, in one run."""
     fitters = methods()
     timed = Timed()

@@ -26,7 +26,7 @@ over all cases.
 """
 
 import pathlib
-from typing import Any, NamedTuple, Optional
+from typing import Any, NamedTuple
 
 from benchlib import Row
 from motion_model.core import PhaseModel
@@ -52,7 +52,7 @@ LIMIT_FACTOR = 1.5
 DEADLINE_PHASES = ('catch',)
 
 
-def _plan(model: PhaseModel, constraint: Optional[dict[str, Any]]
+def _plan(model: PhaseModel, constraint: dict[str, Any] | None
           ) -> tuple[np.ndarray, np.ndarray, float, tuple[str, ...]]:
     q = model.training.conditions_mean
     duration = model.training.durations_mean
@@ -66,7 +66,7 @@ def _plan(model: PhaseModel, constraint: Optional[dict[str, Any]]
 
 
 def _executed_peak(before: np.ndarray, after: np.ndarray, duration: float, tau1: float,
-                   duration_after: Optional[float] = None) -> float:
+                   duration_after: float | None = None) -> float:
     """Peak |a| over the phase: ``before`` on [0, tau_1], ``after`` on [tau_1, 1]."""
     head = np.linalg.norm(evaluate(before, np.linspace(0.0, tau1, 400), duration)[2],
                           axis=1).max()

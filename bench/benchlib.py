@@ -11,7 +11,7 @@ import gc
 import re
 import statistics
 import time
-from typing import Callable, NamedTuple, Optional
+from typing import Callable, NamedTuple
 
 __all__ = ['Row', 'Paired', 'median_ns', 'paired', 'target_met']
 
@@ -30,12 +30,12 @@ class Row(NamedTuple):
     #: Unit of ``value`` (and of the target).
     unit: str
     #: ``'< 2'`` etc. in ``unit``, or None.
-    target: Optional[str] = None
+    target: str | None = None
     #: A short remark printed after the verdict (e.g. a ratio side by side).
     note: str = ''
 
 
-def target_met(value: float, target: Optional[str]) -> Optional[bool]:
+def target_met(value: float, target: str | None) -> bool | None:
     """Whether ``value`` meets ``target`` (None when there is no target).
 
     Raises

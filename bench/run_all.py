@@ -19,7 +19,7 @@ import platform
 import sys
 import time
 import traceback
-from typing import Any, Optional
+from typing import Any
 
 HERE = pathlib.Path(__file__).resolve().parent
 DOCS_PAGE = HERE.parent / 'docs' / 'benchmarks.md'
@@ -53,7 +53,7 @@ def machine() -> dict[str, Any]:
     }
 
 
-def discover(pattern: Optional[str]) -> list[pathlib.Path]:
+def discover(pattern: str | None) -> list[pathlib.Path]:
     """Return the benchmark modules, in name order, optionally those whose name has pattern."""
     paths = sorted(HERE.glob('bench_*.py'))
     return [p for p in paths if pattern is None or pattern in p.stem]
@@ -135,7 +135,7 @@ def write_docs(page: pathlib.Path, results: str) -> None:
     page.write_text(f'{head}\n{results}\n{tail}', encoding='utf-8')
 
 
-def main(argv: Optional[list[str]] = None) -> int:
+def main(argv: list[str] | None = None) -> int:
     """Discover, run, print and save; see the module docstring."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument('-k', dest='pattern', help='run only modules whose name contains this')

@@ -15,7 +15,7 @@ import json
 import pathlib
 import shutil
 import sys
-from typing import Dict, Optional, Sequence
+from typing import Dict, Sequence
 
 from motion_model.sim.demonstrator import VirtualDemonstrator
 from motion_model.training import bag
@@ -69,7 +69,7 @@ def _size(path: pathlib.Path) -> int:
     return sum(f.stat().st_size for f in path.rglob('*') if f.is_file())
 
 
-def main(argv: Optional[Sequence[str]] = None) -> int:
+def main(argv: Sequence[str] | None = None) -> int:
     """Parse the options, write the bag, check its size; return the exit status."""
     parser = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
     parser.add_argument('-o', '--output', type=pathlib.Path, default=DEFAULT_OUTPUT,

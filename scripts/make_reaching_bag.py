@@ -18,7 +18,7 @@ import json
 import pathlib
 import shutil
 import sys
-from typing import Dict, List, Optional, Sequence
+from typing import Dict, List, Sequence
 
 from motion_model.core.segmentation import segment_recording, TaskSpec
 from motion_model.sim.reaching import PHASES, ReachingDemonstrator, truth_to_dict
@@ -105,7 +105,7 @@ def _size(path: pathlib.Path) -> int:
     return sum(f.stat().st_size for f in path.rglob('*') if f.is_file())
 
 
-def main(argv: Optional[Sequence[str]] = None) -> int:
+def main(argv: Sequence[str] | None = None) -> int:
     """Parse the options, write the bag, check its size and boundaries; return the status."""
     parser = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
     parser.add_argument('-o', '--output', type=pathlib.Path, default=DEFAULT_OUTPUT,

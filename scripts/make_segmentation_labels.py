@@ -24,7 +24,7 @@ import json
 import pathlib
 import sys
 import textwrap
-from typing import Dict, List, Optional, Sequence, Tuple
+from typing import Dict, List, Sequence, Tuple
 
 from motion_model.core.segmentation.labels import LabelledSegment, Labels
 from motion_model.sim.demonstrator import VirtualDemonstrator
@@ -114,7 +114,7 @@ def _csv(labels: Labels, header: str) -> str:
     return '\n'.join(lines) + '\n'
 
 
-def main(argv: Optional[Sequence[str]] = None) -> int:
+def main(argv: Sequence[str] | None = None) -> int:
     """Write the truth and the labels of both bundled recordings; return the exit status."""
     parser = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
     parser.add_argument('-o', '--output', type=pathlib.Path, default=OUTPUT)

@@ -15,7 +15,7 @@ import io
 import json
 import pathlib
 import sys
-from typing import Any, Callable, Optional, Sequence, TextIO
+from typing import Any, Callable, Sequence, TextIO
 
 from motion_model import __version__
 from motion_model.cli import calibrate, learn_segmentation, retarget, train
@@ -80,8 +80,8 @@ def _table(path: pathlib.Path, header: list[str], rows: list[list[str]]) -> Floa
     return out
 
 
-def read_demonstration_csv(path: str, time_column: Optional[str] = None,
-                           variables: Optional[Sequence[str]] = None
+def read_demonstration_csv(path: str, time_column: str | None = None,
+                           variables: Sequence[str] | None = None
                            ) -> tuple[FloatArray, FloatArray, tuple[str, ...]]:
     """Read one demonstration: a time column [s] and one column per variable.
 
@@ -154,7 +154,7 @@ def _harmonics(text: str) -> Any:
 def _run_fit(args: argparse.Namespace) -> int:
     wanted = None if args.variables is None else _split(args.variables)
     demos = []
-    names: Optional[tuple[str, ...]] = None
+    names: tuple[str, ...] | None = None
     for path in args.demos:
         t, y, these = read_demonstration_csv(path, args.time_column, wanted)
         if names is not None and these != names:
@@ -237,7 +237,7 @@ def _assignments(items: Sequence[str], what: str) -> dict[str, float]:
     return out
 
 
-def _load_phase(path: str, phase: Optional[str]) -> tuple[TaskModel, PhaseModel]:
+def _load_phase(path: str, phase: str | None) -> tuple[TaskModel, PhaseModel]:
     task = TaskModel.load(path)
     if not len(task):
         raise CliError(f"model file '{path}' has no phases")
@@ -270,7 +270,7 @@ def _conditions_row(model: PhaseModel, args: argparse.Namespace) -> FloatArray:
 
 
 def _trajectory_json(phase: str, model: PhaseModel, traj: Trajectory,
-                     constraint: Optional[dict[str, Any]]) -> str:
+                     constraint: dict[str, Any] | None) -> str:
     doc = {
         'phase': phase,
         'variable_names': list(traj.variable_names),
@@ -331,7 +331,7 @@ def _run_generate(args: argparse.Namespace) -> int:
 
 
 def _emit(out: TextIO, fmt: str, model: PhaseModel, traj: Trajectory,
-          constraint: Optional[dict[str, Any]]) -> None:
+          constraint: dict[str, Any] | None) -> None:
     if fmt == 'json':
         out.write(_trajectory_json(model.name, model, traj, constraint) + '\n')
     else:
@@ -464,7 +464,7 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def main(argv: Optional[Sequence[str]] = None) -> int:
+def main(argv: Sequence[str] | None = None) -> int:
     """Run the command line; return the exit status (0 ok, 1 user error, 2 usage error).
 
     Parameters

@@ -10,7 +10,7 @@ from __future__ import annotations
 import argparse
 import shlex
 import sys
-from typing import Any, Optional, TextIO
+from typing import Any, TextIO
 
 from motion_model.training.learn_task import learn_segmentation
 from motion_model.training.train_task import TRAINING_ERRORS
@@ -63,8 +63,8 @@ def register_cli(subparsers: Any) -> argparse.ArgumentParser:
     return p
 
 
-def run(args: argparse.Namespace, out: Optional[TextIO] = None,
-        err: Optional[TextIO] = None) -> int:
+def run(args: argparse.Namespace, out: TextIO | None = None,
+        err: TextIO | None = None) -> int:
     """Run ``learn-segmentation`` with parsed arguments; return the exit status.
 
     Parameters

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import argparse
 import sys
-from typing import Any, List, Optional, TextIO
+from typing import Any, List, TextIO
 import warnings
 
 from motion_model.cli.arguments import ridge_argument
@@ -97,8 +97,8 @@ def register_cli(subparsers: Any) -> argparse.ArgumentParser:
     return p
 
 
-def run(args: argparse.Namespace, out: Optional[TextIO] = None,
-        err: Optional[TextIO] = None) -> int:
+def run(args: argparse.Namespace, out: TextIO | None = None,
+        err: TextIO | None = None) -> int:
     """Run ``train`` with parsed arguments; return the exit status (0 ok, 1 error).
 
     Parameters

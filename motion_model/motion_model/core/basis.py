@@ -12,7 +12,7 @@ truncated type-I DST (exact for a pure sine series of up to N, in fact up to M -
 
 import functools
 import math
-from typing import NamedTuple, Optional, Sequence
+from typing import NamedTuple, Sequence
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -676,7 +676,7 @@ class Resampled(NamedTuple):
 
 
 def resample(times: ArrayLike, positions: ArrayLike, n_samples: int = DEFAULT_SAMPLES,
-             name: str = 'demonstration', grid: Optional[FloatArray] = None) -> Resampled:
+             name: str = 'demonstration', grid: FloatArray | None = None) -> Resampled:
     """Resample an irregularly time-stamped demonstration onto the uniform tau grid.
 
     Time is normalised as ``tau = (t - t[0]) / T`` with ``T = t[-1] - t[0]``, and the values are
@@ -759,7 +759,7 @@ class ResampledSet(NamedTuple):
 
 
 def resample_all(demos: Sequence[tuple[ArrayLike, ArrayLike]],
-                 n_samples: int = DEFAULT_SAMPLES, n_variables: Optional[int] = None,
+                 n_samples: int = DEFAULT_SAMPLES, n_variables: int | None = None,
                  prefix: str = '') -> ResampledSet:
     """Resample many demonstrations onto one tau grid, as :func:`resample` does each.
 
@@ -878,7 +878,7 @@ def resample_all(demos: Sequence[tuple[ArrayLike, ArrayLike]],
 
 
 def _resample_each(demos: Sequence[tuple[ArrayLike, ArrayLike]], grid: FloatArray,
-                   n_variables: Optional[int], prefix: str) -> ResampledSet:
+                   n_variables: int | None, prefix: str) -> ResampledSet:
     """:func:`resample_all` one demonstration at a time (where its fast checks found a fault)."""
     grids = []
     durations = []

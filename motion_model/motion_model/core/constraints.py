@@ -29,7 +29,7 @@ paper's Fig. 4, bottom) is the minimum-norm ``Delta P`` itself, ignoring the hyp
 """
 
 import math
-from typing import Mapping, NamedTuple, Optional, Sequence
+from typing import Mapping, NamedTuple, Sequence
 import warnings
 
 import numpy as np
@@ -184,7 +184,7 @@ def _resolve(final_velocity: Mapping[str, float], variable_names: Sequence[str]
     return indices, np.array(values)
 
 
-def _free_indices(free: Optional[Sequence[str]], condition_names: Sequence[str]) -> list[int]:
+def _free_indices(free: Sequence[str] | None, condition_names: Sequence[str]) -> list[int]:
     names = list(condition_names)
     if free is None:
         chosen = [n for n in names if not n.startswith('start.')]
@@ -225,9 +225,9 @@ def _closest(a_free: FloatArray, rhs: FloatArray, precision: FloatArray, z0: Flo
 def constrain_final_velocity(cmap: CoefficientMap, variable_names: Sequence[str],
                              condition_names: Sequence[str], conditions: ArrayLike,
                              duration: float, final_velocity: Mapping[str, float],
-                             free: Optional[Sequence[str]] = None,
+                             free: Sequence[str] | None = None,
                              relaxed: bool = False, method: str = 'min_norm',
-                             training: Optional[TrainingDistribution] = None,
+                             training: TrainingDistribution | None = None,
                              free_duration: bool = False,
                              warn_probability: float = WARN_PROBABILITY) -> ConstraintResult:
     """Impose final velocities (eq. 9) with the least change of the free conditions.

@@ -59,7 +59,7 @@ from __future__ import annotations
 
 from dataclasses import replace
 import math
-from typing import Any, Dict, List, Optional, Tuple
+from typing import Any, Dict, List, Tuple
 import warnings
 
 import numpy as np
@@ -165,7 +165,7 @@ class TaskExecutor:
     """
 
     def __init__(self, model: TaskModel, spec: TaskSpec,
-                 config: Optional[ExecutorConfig] = None) -> None:
+                 config: ExecutorConfig | None = None) -> None:
         self.spec = spec
         self.config = config if config is not None else ExecutorConfig()
         self._rng = np.random.default_rng(self.config.seed)
@@ -174,16 +174,16 @@ class TaskExecutor:
         self._model = model
         self._final_velocities: Dict[str, Dict[str, float]] = {}
         self.set_model(model)
-        self._plan: Optional[PhasePlan] = None
-        self._run: Optional[Run] = None
+        self._plan: PhasePlan | None = None
+        self._run: Run | None = None
         self._state = InputState()
-        self._hold: Optional[FloatArray] = None
+        self._hold: FloatArray | None = None
         self._zero = np.zeros(3)
         self._setpoint_time = -math.inf     # when the last setpoint handed out applies [s]
         self._zero.setflags(write=False)
         self._notices: List[Notice] = []
         self._phase_count = 0
-        self._check: Optional[PlanCheck] = None
+        self._check: PlanCheck | None = None
         self._plan_message = ''
         self._constraint_note = ''     # the last plan's constraint far from the training
 
@@ -206,7 +206,7 @@ class TaskExecutor:
         final: Dict[str, Dict[str, float]] = {}
         for phase in self.spec.phases:
             values: Dict[str, float] = {}
-            demonstrated: Optional[FloatArray] = None
+            demonstrated: FloatArray | None = None
             for variable, value in phase.final_velocity.items():
                 if value == FROM_DEMONSTRATIONS:
                     if demonstrated is None:
@@ -248,7 +248,7 @@ class TaskExecutor:
         return self._run is not None
 
     @property
-    def phase(self) -> Optional[str]:
+    def phase(self) -> str | None:
         """Return the running phase, or None."""
         return None if self._plan is None or self._run is None else self._plan.phase.name
 
@@ -266,7 +266,7 @@ class TaskExecutor:
         return float(plan.taus[plan.sent])
 
     @property
-    def hold(self) -> Optional[FloatArray]:
+    def hold(self) -> FloatArray | None:
         """Return where the arm holds between runs: the last setpoint handed out, shape (3,) [m].
 
         None before a run has handed out a setpoint.  Read-only; it changes when a run ends.
@@ -283,14 +283,14 @@ class TaskExecutor:
         """Whether a 'toss' was seen and no 'catch' or 'drop' since."""
         return self._state.ball_flying
 
-    def plan(self) -> Optional[PlanView]:
+    def plan(self) -> PlanView | None:
         """Return the running phase's plan as read-only views, or None."""
         plan = self._plan
         if plan is None:
             return None
         return plan.view()
 
-    def plan_band(self, level: float = 0.95) -> Optional[FloatArray]:
+    def plan_band(self, level: float = 0.95) -> FloatArray | None:
         """Return the half-width of the running plan's predictive band [m], or None.
 
         Row for row with :meth:`plan`: a new demonstration for the conditions the phase was
@@ -318,7 +318,7 @@ class TaskExecutor:
             return None
         return plan.band(level)
 
-    def set_plan_check(self, check: Optional[PlanCheck]) -> None:
+    def set_plan_check(self, check: PlanCheck | None) -> None:
         """Check every new plan before it is used (None: no check).
 
         A plan that fails is re-timed ``verdict.scale`` times slower and checked again, except
@@ -335,7 +335,7 @@ class TaskExecutor:
         return out
 
     # -- control ----------------------------------------------------------------------------
-    def start(self, t: float, phase: Optional[str] = None, cycles: int = 1) -> None:
+    def start(self, t: float, phase: str | None = None, cycles: int = 1) -> None:
         """Start running the task (or one phase); a running task is stopped first.
 
         Parameters
@@ -409,7 +409,7 @@ class TaskExecutor:
             self._run.pose_heard = True
             self._feed(float(t), p)
 
-    def on_event(self, t: float, name: str, stamp: Optional[float] = None) -> None:
+    def on_event(self, t: float, name: str, stamp: float | None = None) -> None:
         """Take a world event ('toss', 'catch', 'drop', ...) for the end criteria.
 
         Parameters
@@ -437,7 +437,7 @@ class TaskExecutor:
         if self._run is not None:
             state.events.append(name)
 
-    def on_target(self, t: float, point: ArrayLike, reach_time: Optional[float] = None) -> bool:
+    def on_target(self, t: float, point: ArrayLike, reach_time: float | None = None) -> bool:
         """Take a new end point for the running phase, or the world's catch point.
 
         While the ball flies (after a 'toss' event, before 'catch' or 'drop') a target is the
@@ -574,7 +574,7 @@ class TaskExecutor:
         return self._replan(plan, t, 'tracking_error', anchor, deviation, None, None)
 
     # -- the tick ---------------------------------------------------------------------------
-    def step(self, t: float) -> Optional[Setpoint]:
+    def step(self, t: float) -> Setpoint | None:
         """Return the setpoint for now.
 
         Parameters
@@ -639,7 +639,7 @@ class TaskExecutor:
     def _pose_fresh(self, t: float) -> bool:
         return t - self._state.pose_time <= self.config.pose_timeout_s
 
-    def _current_position(self) -> Optional[FloatArray]:
+    def _current_position(self) -> FloatArray | None:
         plan = self._plan
         if plan is not None and self._run is not None and self._run.phase_started:
             return plan.positions[max(plan.sent, 0)]
@@ -780,7 +780,7 @@ class TaskExecutor:
         return model.replanner(config.replan_mode, config.velocity_continuity,
                                final_velocity=tuple(self._final_velocities.get(model.name, ())))
 
-    def _new_plan(self, boundary: Boundary) -> Tuple[PhasePlan, Optional[str]]:
+    def _new_plan(self, boundary: Boundary) -> Tuple[PhasePlan, str | None]:
         """Plan a phase that starts; return the plan and, when the check refused it, why."""
         spec = self.spec.phase(boundary.phase)
         model = self._model[spec.name]
@@ -867,7 +867,7 @@ class TaskExecutor:
         return plan, None
 
     def _duration(self, spec: PhaseSpec, model: PhaseModel, q: FloatArray, t: float,
-                  world: Optional[WorldTarget]) -> float:
+                  world: WorldTarget | None) -> float:
         summary = model.training
         if spec.duration == 'world' and world is not None and world.reach_time is not None:
             return max(world.reach_time - t, _MIN_DURATION_S)
@@ -889,7 +889,7 @@ class TaskExecutor:
         return PlanVerdict(True) if self._check is None else self._check(plan.view())
 
     def _replan_target(self, plan: PhasePlan, t: float, point: FloatArray,
-                       reach_time: Optional[float]) -> bool:
+                       reach_time: float | None) -> bool:
         config = self.config
         change = point[plan.axes] - plan.positions[-1, plan.axes]
         retime = (reach_time is not None
@@ -906,8 +906,8 @@ class TaskExecutor:
                             reach_time if retime else None)
 
     def _replan(self, plan: PhasePlan, t: float, cause: str, anchor: int,
-                deviation: Optional[FloatArray], change: Optional[FloatArray],
-                reach_time: Optional[float]) -> bool:
+                deviation: FloatArray | None, change: FloatArray | None,
+                reach_time: float | None) -> bool:
         """Replan the running phase from row ``anchor`` on, checked; return whether it changed.
 
         The replan is made to meet the hand's limits first (:meth:`PhasePlan.correct`), then

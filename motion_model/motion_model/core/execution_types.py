@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 import math
-from typing import Any, Callable, NamedTuple, Optional, Sequence, Tuple, Union
+from typing import Any, Callable, NamedTuple, Sequence, Tuple, Union
 
 import numpy as np
 from numpy.typing import NDArray
@@ -108,7 +108,7 @@ class ExecutorConfig:
     workspace_max: Tuple[float, float, float] = _NO_MAX
 
     @property
-    def limits(self) -> Optional[Limits]:
+    def limits(self) -> Limits | None:
         """Return the hand's limits, ``inf`` for one that is off; None when both are off."""
         if self.max_velocity <= 0.0 and self.max_acceleration <= 0.0:
             return None

@@ -22,7 +22,7 @@ kept, and the result says how much.
 """
 
 import math
-from typing import NamedTuple, Optional, Sequence, Union
+from typing import NamedTuple, Sequence
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -54,9 +54,9 @@ class Limits(NamedTuple):
     """
 
     #: [u/s], scalar or shape (d,).
-    max_velocity: Union[float, FloatArray] = math.inf
+    max_velocity: float | FloatArray = math.inf
     #: [u/s^2], scalar or shape (d,).
-    max_acceleration: Union[float, FloatArray] = math.inf
+    max_acceleration: float | FloatArray = math.inf
 
 
 class Peaks(NamedTuple):
@@ -216,7 +216,7 @@ def peaks(coefficients: ArrayLike, duration: float, tau1: float = 0.0) -> Peaks:
                  taus[0], taus[1])
 
 
-def _limit_array(value: Union[float, ArrayLike], d: int, name: str) -> Optional[FloatArray]:
+def _limit_array(value: float | ArrayLike, d: int, name: str) -> FloatArray | None:
     """None for a scalar (a norm limit), else the (d,) array; checks > 0."""
     arr = np.asarray(value, dtype=float)
     if arr.ndim == 0:
@@ -358,9 +358,9 @@ class _Screen:
 
 
 def retime(coefficients: ArrayLike, duration: float, limits: Limits, tau1: float = 0.0,
-           max_duration: Optional[float] = None, keep_velocity: bool = True,
+           max_duration: float | None = None, keep_velocity: bool = True,
            final_velocity: Sequence[int] = (),
-           base: Optional[ArrayLike] = None) -> Retimed:
+           base: ArrayLike | None = None) -> Retimed:
     """Make the rest of a phase meet the limits: longer, or (at a deadline) a smaller change.
 
     Parameters

@@ -10,7 +10,7 @@ velocities and accelerations (eq. 8).
 from dataclasses import dataclass
 import functools
 import math
-from typing import Mapping, NamedTuple, Optional, Sequence, Union
+from typing import Mapping, NamedTuple, Sequence
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -100,7 +100,7 @@ class TrainingSummary:
     n: int
     conditions: FloatArray
     durations: FloatArray
-    coefficients: Optional[FloatArray] = None
+    coefficients: FloatArray | None = None
 
     @property
     def conditions_mean(self) -> FloatArray:
@@ -212,7 +212,7 @@ def _uniform_tau(n_samples: int) -> FloatArray:
     return grid
 
 
-def _uniform_samples(times: FloatArray, duration: float) -> Optional[int]:
+def _uniform_samples(times: FloatArray, duration: float) -> int | None:
     """Return k if times are ``linspace(0, T, k)`` up to rounding, else None.
 
     Times spaced uniformly from 0 to T (a client asking for k samples of a new duration)
@@ -287,9 +287,9 @@ class PhaseModel:
         (default) or of each variable.
     """
 
-    def __init__(self, n_harmonics: Union[int, str] = 10, n_samples: int = DEFAULT_SAMPLES,
-                 ridge: RidgeSetting = 0.0, variable_names: Optional[Sequence[str]] = None,
-                 condition_names: Optional[Sequence[str]] = None,
+    def __init__(self, n_harmonics: int | str = 10, n_samples: int = DEFAULT_SAMPLES,
+                 ridge: RidgeSetting = 0.0, variable_names: Sequence[str] | None = None,
+                 condition_names: Sequence[str] | None = None,
                  duration_regression: bool = False, name: str = 'phase',
                  tolerance: float = DEFAULT_TOLERANCE,
                  max_harmonics: int = DEFAULT_MAX_HARMONICS,
@@ -314,7 +314,7 @@ class PhaseModel:
         self.ridge_groups = ridge_groups
         self.name = str(name)
         #: The requested N (an int or 'auto').
-        self.harmonics_setting: Union[int, str] = (
+        self.harmonics_setting: int | str = (
             n_harmonics if isinstance(n_harmonics, str) else int(n_harmonics))
         self.n_samples = int(n_samples)
         #: The requested ridge setting (a float, 'auto' or a method name).
@@ -332,21 +332,21 @@ class PhaseModel:
         self.ridge_strength = 0.0
         #: The strength of each coefficient of each variable, shape (N + 2, d), ``inf`` where
         #: the coefficient is its training mean; None before fit.
-        self.ridge_strengths: Optional[FloatArray] = None
+        self.ridge_strengths: FloatArray | None = None
         #: How many leading principal directions of the standardised training conditions the
         #: regression uses (:attr:`regression.RegressionFit.directions`); None before fit, or
         #: all of them (a model file from before format 4).
-        self.regression_directions: Optional[int] = None
+        self.regression_directions: int | None = None
         #: Duration regression, shape (q + 1,) [s], or None.
-        self.duration_coefficients: Optional[FloatArray] = None
+        self.duration_coefficients: FloatArray | None = None
         #: A factor R of the covariance of the coefficients about the regression,
         #: ``R^T R``, shape (min(n, K), K) with K = (N + 2) d, column ``i * d + j`` for
         #: coefficient i of variable j [u] (:func:`regression.residual_factor`); None before
         #: fit or for a model loaded from an old file saved without training coefficients.
-        self.residual_factor: Optional[FloatArray] = None
-        self._predictive: Optional[Predictive] = None
-        self._cmap: Optional[CoefficientMap] = None
-        self._training: Optional[TrainingSummary] = None
+        self.residual_factor: FloatArray | None = None
+        self._predictive: Predictive | None = None
+        self._cmap: CoefficientMap | None = None
+        self._training: TrainingSummary | None = None
 
     # -- fitted state ---------------------------------------------------------------------
 
@@ -403,7 +403,7 @@ class PhaseModel:
     # -- fitting --------------------------------------------------------------------------
 
     def fit(self, demos: Sequence[Demonstration],
-            conditions: Optional[ArrayLike] = None) -> 'PhaseModel':
+            conditions: ArrayLike | None = None) -> 'PhaseModel':
         """Fit the regression from demonstrations and their conditions.
 
         Parameters
@@ -505,11 +505,11 @@ class PhaseModel:
                         condition_names: Sequence[str], training: TrainingSummary,
                         n_samples: int = DEFAULT_SAMPLES, ridge: RidgeSetting = 0.0,
                         ridge_strength: float = 0.0,
-                        duration_coefficients: Optional[ArrayLike] = None,
+                        duration_coefficients: ArrayLike | None = None,
                         name: str = 'phase',
-                        ridge_strengths: Optional[ArrayLike] = None,
-                        residual_factor: Optional[ArrayLike] = None,
-                        regression_directions: Optional[int] = None) -> 'PhaseModel':
+                        ridge_strengths: ArrayLike | None = None,
+                        residual_factor: ArrayLike | None = None,
+                        regression_directions: int | None = None) -> 'PhaseModel':
         """Rebuild a fitted model from its parts (used when loading a model file).
 
         Parameters
@@ -637,7 +637,7 @@ class PhaseModel:
                 f'{value:.6g} s; give a duration')
         return value
 
-    def _duration(self, duration: Optional[float], q: FloatArray) -> float:
+    def _duration(self, duration: float | None, q: FloatArray) -> float:
         if duration is None:
             return self.duration_for(q)
         t_s = float(duration)
@@ -646,10 +646,10 @@ class PhaseModel:
                 f"phase '{self.name}': duration must be a finite number > 0 s, got {duration!r}")
         return t_s
 
-    def generate(self, conditions: ArrayLike, duration: Optional[float] = None,
-                 rate_hz: Optional[float] = None, times: Optional[ArrayLike] = None,
-                 coefficients: Optional[ArrayLike] = None,
-                 with_std: bool = False, n_samples: Optional[int] = None) -> Trajectory:
+    def generate(self, conditions: ArrayLike, duration: float | None = None,
+                 rate_hz: float | None = None, times: ArrayLike | None = None,
+                 coefficients: ArrayLike | None = None,
+                 with_std: bool = False, n_samples: int | None = None) -> Trajectory:
         """Generate the trajectory for conditions (eq. 7-8).
 
         Parameters
@@ -687,7 +687,7 @@ class PhaseModel:
             if isinstance(n_samples, bool) or not isinstance(n_samples, (int, np.integer)) \
                     or n_samples < 2:
                 raise InputError(f'n_samples must be an integer >= 2, got {n_samples!r}')
-            k: Optional[int] = int(n_samples)
+            k: int | None = int(n_samples)
             if k == 2:
                 t = np.array([0.0, t_s])
                 k = None
@@ -827,7 +827,7 @@ class PhaseModel:
         return np.asarray(np.sqrt(np.maximum(out, 0.0)))
 
     def sample(self, conditions: ArrayLike, n: int,
-               rng: Optional[np.random.Generator] = None) -> FloatArray:
+               rng: np.random.Generator | None = None) -> FloatArray:
         """Draw coefficient vectors P from the predictive distribution: variations in style.
 
         Parameters
@@ -865,9 +865,9 @@ class PhaseModel:
 
     # -- constraints and replanning --------------------------------------------------------
 
-    def constrain_final_velocity(self, conditions: ArrayLike, duration: Optional[float],
+    def constrain_final_velocity(self, conditions: ArrayLike, duration: float | None,
                                  final_velocity: Mapping[str, float],
-                                 free: Optional[Sequence[str]] = None,
+                                 free: Sequence[str] | None = None,
                                  relaxed: bool = False, method: str = 'closest',
                                  free_duration: bool = False) -> ConstraintResult:
         """Impose final velocities (eq. 9); see :func:`constraints.constrain_final_velocity`.
@@ -904,7 +904,7 @@ class PhaseModel:
                                         relaxed, method, training, free_duration)
 
     def replanner(self, mode: str = DEFAULT_REPLAN_MODE, keep_velocity: bool = True,
-                  free: Optional[Sequence[str]] = None,
+                  free: Sequence[str] | None = None,
                   final_velocity: Sequence[str] = (), energy_order: int = 2) -> Replanner:
         """Return this phase's :class:`Replanner` (eq. 10): the one way into replanning.
 

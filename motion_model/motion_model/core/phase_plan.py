@@ -19,7 +19,7 @@ computed once per plan when first asked for.
 from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
-from typing import List, NamedTuple, Optional, Sequence, Tuple
+from typing import List, NamedTuple, Sequence, Tuple
 
 import numpy as np
 from numpy.typing import NDArray
@@ -49,7 +49,7 @@ class Correction(NamedTuple):
 def fit_limits(coefficients: FloatArray, duration: float, limits: Limits, tau1: float,
                max_scale: float, deadline: bool, keep_velocity: bool,
                final_velocity: Sequence[int] = (),
-               base: Optional[FloatArray] = None) -> Retimed:
+               base: FloatArray | None = None) -> Retimed:
     """Make a plan meet the limits from tau_1 on: longer, or at a deadline a smaller change.
 
     Parameters
@@ -125,11 +125,11 @@ class PhasePlan:
     final_velocity: Tuple[int, ...] = ()
     #: The conditions the plan was made for, shape (q,): its band's (``conditions`` follows a
     #: replan's change, this does not).
-    planned_conditions: Optional[FloatArray] = None
+    planned_conditions: FloatArray | None = None
     # The band's cache (see band()): the predictive distribution at planned_conditions, and
     # the positions' std on the current rows (dropped when a re-timing changes the rows).
-    _prediction: Optional[Prediction] = field(default=None, repr=False)
-    _std: Optional[FloatArray] = field(default=None, repr=False)
+    _prediction: Prediction | None = field(default=None, repr=False)
+    _std: FloatArray | None = field(default=None, repr=False)
 
     @classmethod
     def build(cls, phase: PhaseSpec, model: PhaseModel, axes: List[int], start: FloatArray,
@@ -266,9 +266,9 @@ class PhasePlan:
         return (anchor + 1 < self.times.shape[0] and self.taus[anchor] < 1.0
                 and self.end_time - self.times[anchor] >= min_horizon_s)
 
-    def correct(self, anchor: int, deviation: Optional[FloatArray],
-                change: Optional[FloatArray], reach_time: Optional[float], rate_hz: float,
-                velocity_continuity: bool, limits: Optional[Limits] = None,
+    def correct(self, anchor: int, deviation: FloatArray | None,
+                change: FloatArray | None, reach_time: float | None, rate_hz: float,
+                velocity_continuity: bool, limits: Limits | None = None,
                 max_scale: float = 1.0) -> Correction:
         """Replan the rows after the hand-off (eq. 10), re-timed when ``reach_time`` is given.
 

@@ -48,7 +48,7 @@ directions the slopes do not use; the textbook OLS prediction interval
 ``Sigma (1 + q~^T (X^T X)^-1 q~)`` at strength 0).
 """
 
-from typing import Callable, NamedTuple, Optional, Sequence, Union
+from typing import Callable, NamedTuple, Sequence, Union
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -176,7 +176,7 @@ def augment(conditions: ArrayLike) -> FloatArray:
 
 
 def check_conditions(conditions: ArrayLike, names: Sequence[str], phase: str = 'phase',
-                     n_expected: Optional[int] = None, full_rank: bool = True) -> FloatArray:
+                     n_expected: int | None = None, full_rank: bool = True) -> FloatArray:
     """Validate training conditions for the regression and return them as a float array.
 
     Parameters
@@ -325,7 +325,7 @@ def chosen_directions(n: int, rank: int) -> int:
 
 
 def condition_directions(conditions: ArrayLike,
-                         used: Optional[int] = None) -> ConditionDirections:
+                         used: int | None = None) -> ConditionDirections:
     """Standardise conditions and find their principal directions (:class:`ConditionDirections`).
 
     Singular values at or below ``max(n, q) eps`` times the largest (those of
@@ -360,7 +360,7 @@ def condition_directions(conditions: ArrayLike,
     return ConditionDirections(mean, scale, u[:, :count], s[:count], vt[:rank], rank, count)
 
 
-def _default_directions(conditions: FloatArray, used: Optional[int]) -> ConditionDirections:
+def _default_directions(conditions: FloatArray, used: int | None) -> ConditionDirections:
     """Find the directions of the score functions: ``used``, or :func:`chosen_directions`."""
     dirs = condition_directions(conditions)
     count = chosen_directions(conditions.shape[0], dirs.rank) if used is None else used
@@ -377,7 +377,7 @@ Criterion = Callable[[FloatArray, ConditionDirections, FloatArray], FloatArray]
 
 
 def _scored(criterion: Criterion, targets: ArrayLike, conditions: ArrayLike,
-            strengths: ArrayLike, directions: Optional[int]) -> FloatArray:
+            strengths: ArrayLike, directions: int | None) -> FloatArray:
     """Apply a criterion (:func:`_loo` ...) to centred targets in the default directions."""
     y = _targets(targets)
     dirs = _default_directions(np.asarray(conditions, dtype=float), directions)
@@ -385,7 +385,7 @@ def _scored(criterion: Criterion, targets: ArrayLike, conditions: ArrayLike,
 
 
 def loo_errors(targets: ArrayLike, conditions: ArrayLike, strengths: ArrayLike,
-               directions: Optional[int] = None) -> FloatArray:
+               directions: int | None = None) -> FloatArray:
     """Closed-form leave-one-out squared error of the ridge fit, per strength and output.
 
     For the ridge with an unpenalised intercept on centred, standardised conditions Z, the hat
@@ -444,8 +444,8 @@ def _loo(yc: FloatArray, dirs: ConditionDirections, lams: FloatArray) -> FloatAr
 
 
 def loo_scores(targets: ArrayLike, conditions: ArrayLike, strengths: ArrayLike,
-               columns: Optional[ArrayLike] = None,
-               directions: Optional[int] = None) -> FloatArray:
+               columns: ArrayLike | None = None,
+               directions: int | None = None) -> FloatArray:
     """Closed-form leave-one-out squared error of the ridge fit for each strength.
 
     :func:`loo_errors` summed over the outputs (all, or the given columns): the score of one
@@ -477,7 +477,7 @@ def loo_scores(targets: ArrayLike, conditions: ArrayLike, strengths: ArrayLike,
 
 
 def gcv_errors(targets: ArrayLike, conditions: ArrayLike, strengths: ArrayLike,
-               directions: Optional[int] = None) -> FloatArray:
+               directions: int | None = None) -> FloatArray:
     """Generalised cross-validation error of the ridge fit, per strength and output.
 
     ``GCV = n RSS / (n - df)^2`` with the residual sum of squares RSS of the fit on all n
@@ -519,7 +519,7 @@ def _gcv(yc: FloatArray, dirs: ConditionDirections, lams: FloatArray) -> FloatAr
 
 
 def evidence_scores(targets: ArrayLike, conditions: ArrayLike,
-                    strengths: ArrayLike, directions: Optional[int] = None) -> FloatArray:
+                    strengths: ArrayLike, directions: int | None = None) -> FloatArray:
     """Log marginal likelihood of each output under the ridge's prior, per strength.
 
     The model of output y: ``y = b 1 + Z beta + e``, ``e ~ N(0, sigma^2 I)``, a flat prior on
@@ -567,7 +567,7 @@ def _evidence(yc: FloatArray, dirs: ConditionDirections, lams: FloatArray) -> Fl
 
 
 def _choose_strengths(y: FloatArray, q_mat: FloatArray, dirs: ConditionDirections,
-                      method: str, groups: Optional[ArrayLike]) -> FloatArray:
+                      method: str, groups: ArrayLike | None) -> FloatArray:
     """Choose the strength of each output by ``method``, one per group of outputs."""
     n, k = y.shape
     q = dirs.scale.shape[0]
@@ -736,7 +736,7 @@ def _fitted_df(dirs: ConditionDirections, lams: FloatArray) -> FloatArray:
 
 
 def residual_dof(conditions: ArrayLike, strengths: ArrayLike,
-                 directions: Optional[int] = None) -> FloatArray:
+                 directions: int | None = None) -> FloatArray:
     """Residual degrees of freedom ``n - 1 - sum_i s_i^2 / (s_i^2 + lambda_k)`` of each output.
 
     Parameters
@@ -761,7 +761,7 @@ def residual_dof(conditions: ArrayLike, strengths: ArrayLike,
 
 
 def residual_factor(targets: ArrayLike, conditions: ArrayLike, regression: ArrayLike,
-                    strengths: ArrayLike, directions: Optional[int] = None) -> FloatArray:
+                    strengths: ArrayLike, directions: int | None = None) -> FloatArray:
     """Factor the residual covariance of a fitted regression: ``Sigma = R^T R``.
 
     ``Sigma_kl = E_k^T E_l / sqrt(nu_k nu_l)`` from the training residuals
@@ -830,7 +830,7 @@ class Predictive:
     """
 
     def __init__(self, conditions: ArrayLike, strengths: ArrayLike, factor: ArrayLike,
-                 directions: Optional[int] = None) -> None:
+                 directions: int | None = None) -> None:
         q_mat = np.asarray(conditions, dtype=float)
         self.n = q_mat.shape[0]
         self.strengths = np.asarray(strengths, dtype=float).reshape(-1)
@@ -892,8 +892,8 @@ class Predictive:
 
 
 def fit_regression(targets: ArrayLike, conditions: ArrayLike, ridge: RidgeSetting = 0.0,
-                   summary_columns: Optional[ArrayLike] = None,
-                   groups: Optional[ArrayLike] = None) -> RegressionFit:
+                   summary_columns: ArrayLike | None = None,
+                   groups: ArrayLike | None = None) -> RegressionFit:
     """Regress coefficient vectors on augmented conditions (eq. 6).
 
     Parameters

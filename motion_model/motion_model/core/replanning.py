@@ -33,7 +33,7 @@ GenerateTrajectory request do), and whose :meth:`Replanner.correct` is the corre
 The hot path uses numpy only and precomputes what does not depend on tau_1.
 """
 
-from typing import NamedTuple, Optional, Sequence
+from typing import NamedTuple, Sequence
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -65,7 +65,7 @@ class ReplanResult(NamedTuple):
     coefficients: FloatArray
     #: Conditions of the corrected plan, shape (q,), or None when none were given: the input
     #: conditions plus Delta Q (hyperplane mode), with each ``end.<var>`` set to the new end.
-    conditions: Optional[FloatArray]
+    conditions: FloatArray | None
     #: The normalised time tau_1 of the correction [-].
     tau: float
     #: ``'minimal'``, ``'hyperplane'`` or ``'smooth'``.
@@ -121,8 +121,8 @@ def _smooth_solve(rows: FloatArray, rhs: FloatArray, gram: FloatArray) -> FloatA
 
 
 def smooth_correction(n_harmonics: int, tau1: float, position_change: ArrayLike,
-                      end_change: ArrayLike, slope_change: Optional[ArrayLike] = None,
-                      end_slope_change: Optional[ArrayLike] = None,
+                      end_change: ArrayLike, slope_change: ArrayLike | None = None,
+                      end_slope_change: ArrayLike | None = None,
                       end_slope_variables: Sequence[int] = (),
                       energy_order: int = 2) -> FloatArray:
     """Return the ``Delta P`` of least energy ``int_tau1^1 |Delta Y^(r)|^2`` meeting changes.
@@ -243,7 +243,7 @@ class Replanner:
 
     def __init__(self, cmap: CoefficientMap, variable_names: Sequence[str],
                  condition_names: Sequence[str], mode: str = DEFAULT_REPLAN_MODE,
-                 keep_velocity: bool = True, free: Optional[Sequence[str]] = None,
+                 keep_velocity: bool = True, free: Sequence[str] | None = None,
                  final_velocity: Sequence[str] = (), energy_order: int = 2,
                  phase: str = '') -> None:
         if mode not in REPLAN_MODES:
@@ -289,8 +289,8 @@ class Replanner:
         # Variables sharing the same rows are solved together.
         self._groups = [(g, e) for g, e in ((others, False), (ends, True)) if g]
         self._cmap = cmap
-        self._free: Optional[np.ndarray] = None
-        self._f_free: Optional[FloatArray] = None
+        self._free: np.ndarray | None = None
+        self._f_free: FloatArray | None = None
         self._f_flat: FloatArray = np.zeros((0, 0))
         if mode == 'hyperplane':
             idx = np.arange(cmap.n_conditions) if free is None else np.array(
@@ -313,7 +313,7 @@ class Replanner:
         return rows
 
     def _per_group(self, rows: FloatArray, rhs: FloatArray, tau1: float,
-                   end_rhs: Optional[FloatArray] = None) -> FloatArray:
+                   end_rhs: FloatArray | None = None) -> FloatArray:
         """Minimal or smooth Delta P meeting ``rows`` (plus Phi'(1) where kept) per variable.
 
         ``end_rhs`` (d,): the change of the final slope wanted where it is kept (default 0).
@@ -332,9 +332,9 @@ class Replanner:
         return delta
 
     def correct(self, coefficients: ArrayLike, tau1: float,
-                state_deviation: Optional[ArrayLike] = None,
-                target_change: Optional[ArrayLike] = None,
-                conditions: Optional[ArrayLike] = None) -> ReplanResult:
+                state_deviation: ArrayLike | None = None,
+                target_change: ArrayLike | None = None,
+                conditions: ArrayLike | None = None) -> ReplanResult:
         """Correct P at tau_1 for a state deviation and/or a target change.
 
         Parameters

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 import math
-from typing import Mapping, Optional, Sequence
+from typing import Mapping, Sequence
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -252,7 +252,7 @@ def generate(models: Mapping[str, PhaseModel], request: GenerateRequest) -> Gene
     model = models[request.phase]
     notes = []
     q = request.conditions
-    coefficients: Optional[FloatArray] = None
+    coefficients: FloatArray | None = None
     duration = request.duration
     try:
         if request.final_velocity:

@@ -18,7 +18,7 @@ from __future__ import annotations
 import copy
 from dataclasses import dataclass
 import math
-from typing import Any, Callable, Optional, Protocol, Sequence, Tuple, Union
+from typing import Any, Callable, Protocol, Sequence, Tuple
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -119,18 +119,18 @@ class CoefficientStatistics:
     estimate: FloatArray
     exact: bool
     note: str = ''
-    std_error: Optional[FloatArray] = None
-    ci_low: Optional[FloatArray] = None
-    ci_high: Optional[FloatArray] = None
-    t_value: Optional[FloatArray] = None
-    p_value: Optional[FloatArray] = None
-    r_squared: Optional[float] = None
-    f_value: Optional[float] = None
-    f_p_value: Optional[float] = None
-    lilliefors_statistic: Optional[float] = None
-    lilliefors_p_value: Optional[float] = None
-    jackknife_std: Optional[FloatArray] = None
-    jackknife_ratio: Optional[FloatArray] = None
+    std_error: FloatArray | None = None
+    ci_low: FloatArray | None = None
+    ci_high: FloatArray | None = None
+    t_value: FloatArray | None = None
+    p_value: FloatArray | None = None
+    r_squared: float | None = None
+    f_value: float | None = None
+    f_p_value: float | None = None
+    lilliefors_statistic: float | None = None
+    lilliefors_p_value: float | None = None
+    jackknife_std: FloatArray | None = None
+    jackknife_ratio: FloatArray | None = None
 
 
 @dataclass(frozen=True)
@@ -189,13 +189,13 @@ class ClaimSummary:
 
     n_tested: int
     n_gaussian: int
-    fraction_gaussian: Optional[float]
-    binomial_p_value: Optional[float]
-    gaussian_holds: Optional[bool]
+    fraction_gaussian: float | None
+    binomial_p_value: float | None
+    gaussian_holds: bool | None
     n_ratios: int
-    median_jackknife_ratio: Optional[float]
-    fraction_ratio_below: Optional[float]
-    jackknife_holds: Optional[bool]
+    median_jackknife_ratio: float | None
+    fraction_ratio_below: float | None
+    jackknife_holds: bool | None
 
 
 @dataclass(frozen=True)
@@ -238,8 +238,8 @@ class PhaseStatistics:
     residual_dof: int
     alpha: float
     coefficients: Tuple[CoefficientStatistics, ...]
-    coefficient_loo: Optional[LeaveOneOutResult]
-    trajectory_loo: Optional[LeaveOneOutResult]
+    coefficient_loo: LeaveOneOutResult | None
+    trajectory_loo: LeaveOneOutResult | None
     claims: ClaimSummary
     notes: Tuple[str, ...]
 
@@ -253,7 +253,7 @@ def coefficient_label(index: int) -> str:
     return f'P{index} sin({index - 1} pi tau)'
 
 
-def _names(names: Optional[Sequence[str]], count: int, prefix: str, what: str) -> Tuple[str, ...]:
+def _names(names: Sequence[str] | None, count: int, prefix: str, what: str) -> Tuple[str, ...]:
     if names is None:
         return tuple(f'{prefix}{i}' for i in range(count))
     out = tuple(str(name) for name in names)
@@ -287,7 +287,7 @@ def _design(conditions: FloatArray, condition_names: Tuple[str, ...],
     return augment(check_conditions(conditions, condition_names, phase or 'phase'))
 
 
-def _jackknife(design: FloatArray, targets: FloatArray) -> Tuple[Optional[FloatArray], str]:
+def _jackknife(design: FloatArray, targets: FloatArray) -> Tuple[FloatArray | None, str]:
     """Leave-one-out estimates of all regressions at once, shape (n, q + 1, m).
 
     Deleting row i of an OLS problem changes the estimate by -(X^T X)^-1 x_i e_i / (1 - h_i)
@@ -310,9 +310,9 @@ def _jackknife(design: FloatArray, targets: FloatArray) -> Tuple[Optional[FloatA
 
 
 def coefficient_leave_one_out(coefficients: ArrayLike, conditions: ArrayLike, *,
-                              condition_names: Optional[Sequence[str]] = None,
+                              condition_names: Sequence[str] | None = None,
                               phase: str = '',
-                              n_samples: int = 200) -> Optional[LeaveOneOutResult]:
+                              n_samples: int = 200) -> LeaveOneOutResult | None:
     """Leave-one-out error of the plain regression, from the per-demonstration coefficients.
 
     Demonstration i's coefficients are predicted from its conditions by the least-squares
@@ -373,7 +373,7 @@ def _is_exact(target: FloatArray, residuals: FloatArray) -> bool:
 
 def _ols(variable: str, index: int, target: FloatArray, design: FloatArray,
          terms: Tuple[str, ...], alpha: float,
-         jackknife: Optional[FloatArray]) -> CoefficientStatistics:
+         jackknife: FloatArray | None) -> CoefficientStatistics:
     """Statistics of one column of the regression (statsmodels OLS)."""
     n, p = design.shape
     estimate = np.asarray(np.linalg.lstsq(design, target, rcond=None)[0], dtype=np.float64)
@@ -387,8 +387,8 @@ def _ols(variable: str, index: int, target: FloatArray, design: FloatArray,
         return CoefficientStatistics(
             variable, index, coefficient_label(index), terms, estimate, True,
             note='exact function of the conditions (no residual): nothing to test')
-    jk_std: Optional[FloatArray] = None
-    jk_ratio: Optional[FloatArray] = None
+    jk_std: FloatArray | None = None
+    jk_ratio: FloatArray | None = None
     if jackknife is not None:
         jk_std = np.sqrt((n - 1) / n * np.sum((jackknife - jackknife.mean(axis=0)) ** 2, axis=0))
         with np.errstate(divide='ignore'):
@@ -396,14 +396,14 @@ def _ols(variable: str, index: int, target: FloatArray, design: FloatArray,
     fit = sm.OLS(target, design, hasconst=True).fit()
     interval = np.asarray(fit.conf_int(alpha=alpha))
     notes = []
-    f_value: Optional[float] = None
-    f_p_value: Optional[float] = None
+    f_value: float | None = None
+    f_p_value: float | None = None
     if p > 1:
         f_value, f_p_value = float(fit.fvalue), float(fit.f_pvalue)
     else:
         notes.append('no conditions: no F-test')
-    lillie_stat: Optional[float] = None
-    lillie_p: Optional[float] = None
+    lillie_stat: float | None = None
+    lillie_p: float | None = None
     if n >= _LILLIEFORS_MIN_SAMPLES:
         statistic, p_lillie = lilliefors(np.asarray(fit.resid), dist='norm', pvalmethod='table')
         lillie_stat, lillie_p = float(statistic), float(p_lillie)
@@ -424,9 +424,9 @@ def _claims(coefficients: Sequence[CoefficientStatistics], alpha: float) -> Clai
               if not c.exact and c.lilliefors_p_value is not None]
     n_tested = len(tested)
     n_gaussian = sum(1 for p in tested if p >= alpha)
-    fraction: Optional[float] = None
-    binomial: Optional[float] = None
-    gaussian_holds: Optional[bool] = None
+    fraction: float | None = None
+    binomial: float | None = None
+    gaussian_holds: bool | None = None
     if n_tested:
         fraction = n_gaussian / n_tested
         binomial = float(scipy_stats.binomtest(n_tested - n_gaussian, n_tested, alpha,
@@ -434,9 +434,9 @@ def _claims(coefficients: Sequence[CoefficientStatistics], alpha: float) -> Clai
         gaussian_holds = binomial >= alpha
     ratios = np.concatenate([c.jackknife_ratio for c in coefficients
                              if not c.exact and c.jackknife_ratio is not None] or [np.empty(0)])
-    median: Optional[float] = None
-    below: Optional[float] = None
-    jackknife_holds: Optional[bool] = None
+    median: float | None = None
+    below: float | None = None
+    jackknife_holds: bool | None = None
     if ratios.size:
         median = float(np.median(ratios))
         below = float(np.mean(ratios <= JACKKNIFE_CLAIM_RATIO))
@@ -448,10 +448,10 @@ def _claims(coefficients: Sequence[CoefficientStatistics], alpha: float) -> Clai
 
 
 def phase_statistics(coefficients: ArrayLike, conditions: ArrayLike, *,
-                     variable_names: Optional[Sequence[str]] = None,
-                     condition_names: Optional[Sequence[str]] = None, phase: str = '',
+                     variable_names: Sequence[str] | None = None,
+                     condition_names: Sequence[str] | None = None, phase: str = '',
                      alpha: float = 0.05, n_samples: int = 200,
-                     trajectory_loo: Optional[LeaveOneOutResult] = None) -> PhaseStatistics:
+                     trajectory_loo: LeaveOneOutResult | None = None) -> PhaseStatistics:
     """Compute the section III-C statistics of one phase.
 
     Parameters
@@ -537,7 +537,7 @@ def phase_model_fitter(model: SupportsFit) -> FitFunction:
 
 
 def leave_one_out_error(demos: Sequence[Demonstration], conditions: ArrayLike,
-                        model: Union[SupportsFit, FitFunction], *, n_samples: int = 200,
+                        model: SupportsFit | FitFunction, *, n_samples: int = 200,
                         method: str = 'refit without the demonstration, generated for its '
                         'conditions and duration') -> LeaveOneOutResult:
     """Leave-one-out trajectory error: refit without demonstration i and predict it.
@@ -594,9 +594,9 @@ def leave_one_out_error(demos: Sequence[Demonstration], conditions: ArrayLike,
     return _loo_result(errors, n_samples, method)
 
 
-def model_statistics(model: PhaseModel, demos: Optional[Sequence[Demonstration]] = None, *,
+def model_statistics(model: PhaseModel, demos: Sequence[Demonstration] | None = None, *,
                      alpha: float = 0.05,
-                     n_samples: Optional[int] = None) -> PhaseStatistics:
+                     n_samples: int | None = None) -> PhaseStatistics:
     """Compute the statistics of a fitted (or loaded) :class:`PhaseModel`.
 
     Parameters
@@ -639,7 +639,7 @@ def model_statistics(model: PhaseModel, demos: Optional[Sequence[Demonstration]]
                             alpha=alpha, n_samples=grid, trajectory_loo=trajectory_loo)
 
 
-def _fmt(value: Optional[float], spec: str = '.4g') -> str:
+def _fmt(value: float | None, spec: str = '.4g') -> str:
     if value is None:
         return '-'
     if math.isinf(value):
@@ -674,7 +674,7 @@ def _claims_text(stats: PhaseStatistics) -> list[str]:
     return lines
 
 
-def _loo_text(label: str, result: Optional[LeaveOneOutResult], unit: str) -> str:
+def _loo_text(label: str, result: LeaveOneOutResult | None, unit: str) -> str:
     if result is None:
         return f'{label}: not computable (a refit without one demonstration is not identified)'
     return (f'{label}: mean {result.mean:.4g} {unit}, median {result.median:.4g} {unit}, max '
@@ -714,7 +714,7 @@ def _ols_table(stats: PhaseStatistics, c: CoefficientStatistics) -> list[str]:
     lines = [head, f'  {"term":<14} {"estimate":>11} {"std err":>10} {level:>23} {"t":>9} '
                    f'{"p":>9} {"jk std":>10} {"jk ratio":>9}']
 
-    def cell(values: Optional[FloatArray], k: int, spec: str) -> str:
+    def cell(values: FloatArray | None, k: int, spec: str) -> str:
         return '-' if values is None else _fmt(float(values[k]), spec)
     for k, term in enumerate(c.terms):
         interval = ('-' if c.ci_low is None or c.ci_high is None
@@ -726,7 +726,7 @@ def _ols_table(stats: PhaseStatistics, c: CoefficientStatistics) -> list[str]:
     return lines
 
 
-def format_report(statistics: Union[PhaseStatistics, Sequence[PhaseStatistics]], *,
+def format_report(statistics: PhaseStatistics | Sequence[PhaseStatistics], *,
                   unit: str = 'm', detail: bool = True) -> str:
     """Render statistics as a readable text report (the output of ``motion-model inspect``).
 

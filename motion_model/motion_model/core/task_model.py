@@ -40,7 +40,7 @@ import json
 import math
 import os
 import pathlib
-from typing import Any, Iterator, Mapping, Optional, Sequence, Union
+from typing import Any, Iterator, Mapping, Sequence, Union
 
 import numpy as np
 from numpy.typing import NDArray
@@ -92,10 +92,10 @@ class TaskModel:
         Further JSON-serialisable metadata (string keys).
     """
 
-    def __init__(self, phases: Union[Mapping[str, PhaseModel], Sequence[PhaseModel]] = (),
-                 name: str = 'task', source: str = '', created: Optional[str] = None,
-                 package_version: Optional[str] = None,
-                 extra: Optional[Mapping[str, Any]] = None) -> None:
+    def __init__(self, phases: Mapping[str, PhaseModel] | Sequence[PhaseModel] = (),
+                 name: str = 'task', source: str = '', created: str | None = None,
+                 package_version: str | None = None,
+                 extra: Mapping[str, Any] | None = None) -> None:
         self.name = str(name)
         self.source = str(source)
         self.created = _now() if created is None else str(created)
@@ -110,7 +110,7 @@ class TaskModel:
 
     # -- phases ---------------------------------------------------------------------------
 
-    def add(self, model: PhaseModel, name: Optional[str] = None) -> None:
+    def add(self, model: PhaseModel, name: str | None = None) -> None:
         """Append a fitted phase (its name defaults to ``model.name``)."""
         key = model.name if name is None else str(name)
         if not isinstance(model, PhaseModel) or not model.is_fitted:
@@ -324,7 +324,7 @@ _PACKED_KEYS = ('dtype', 'shape', 'data')
 _INFINITE = 'inf'
 
 
-def _list(a: Optional[np.ndarray]) -> Any:
+def _list(a: np.ndarray | None) -> Any:
     return None if a is None else np.asarray(a, dtype=float).tolist()
 
 
@@ -406,8 +406,8 @@ def _phase_from_dict(item: Any, where: str, version: int = FORMAT_VERSION) -> Ph
         raise ModelFileError(f'{where}.variable_names is empty')
     if version >= 2:
         strength = _strength(ph['ridge_strength'], f'{where}.ridge_strength')
-        strengths: Optional[FloatArray] = _strengths(ph['ridge_strengths'], (n_h + 2, d),
-                                                     f'{where}.ridge_strengths')
+        strengths: FloatArray | None = _strengths(ph['ridge_strengths'], (n_h + 2, d),
+                                                  f'{where}.ridge_strengths')
     else:
         strength = _float(ph['ridge_strength'], f'{where}.ridge_strength')
         strengths = None

@@ -2,7 +2,6 @@
 
 from dataclasses import dataclass
 import math
-from typing import Optional
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -90,7 +89,7 @@ class Trajectory:
     conditions: FloatArray
     duration: float
     variable_names: tuple[str, ...] = ()
-    positions_std: Optional[FloatArray] = None
+    positions_std: FloatArray | None = None
 
     def __post_init__(self) -> None:
         """Freeze the arrays so a trajectory handed out cannot be changed by its receiver."""

@@ -19,7 +19,7 @@ import fcntl
 import os
 import pathlib
 import tempfile
-from typing import List, Optional, Tuple
+from typing import List, Tuple
 
 __all__ = ['DomainIdError', 'DomainLease', 'claim_domain_id', 'domain_id_range',
            'RANGE_VARIABLE', 'DEFAULT_RANGE', 'MAX_DOMAIN_ID']
@@ -56,7 +56,7 @@ class DomainLease:
     def __init__(self, domain: int, path: pathlib.Path, fd: int) -> None:
         self.domain = domain
         self.path = path
-        self._fd: Optional[int] = fd
+        self._fd: int | None = fd
 
     @property
     def held(self) -> bool:
@@ -79,7 +79,7 @@ class DomainLease:
         return f'DomainLease({self.domain}, {"held" if self.held else "released"})'
 
 
-def domain_id_range(text: Optional[str] = None) -> Tuple[int, int]:
+def domain_id_range(text: str | None = None) -> Tuple[int, int]:
     """Return the claimed range (first, last), from `text` or ``MOTION_MODEL_DOMAIN_IDS``.
 
     Raises
@@ -108,7 +108,7 @@ def default_lock_dir() -> pathlib.Path:
     return pathlib.Path(tempfile.gettempdir()) / 'motion_model-domain-ids'
 
 
-def _lock_dir(path: Optional[pathlib.Path]) -> pathlib.Path:
+def _lock_dir(path: pathlib.Path | None) -> pathlib.Path:
     directory = default_lock_dir() if path is None else pathlib.Path(path)
     try:
         directory.mkdir(mode=0o777, parents=True, exist_ok=True)
@@ -121,8 +121,8 @@ def _lock_dir(path: Optional[pathlib.Path]) -> pathlib.Path:
     return directory
 
 
-def claim_domain_id(first: Optional[int] = None, last: Optional[int] = None, *,
-                    lock_dir: Optional[pathlib.Path] = None, keep: bool = False) -> DomainLease:
+def claim_domain_id(first: int | None = None, last: int | None = None, *,
+                    lock_dir: pathlib.Path | None = None, keep: bool = False) -> DomainLease:
     """Claim a ROS_DOMAIN_ID that no other run on this machine holds.
 
     Parameters

@@ -20,7 +20,7 @@ import inspect
 import pathlib
 import sys
 import time
-from typing import Any, Callable, Dict, List, Mapping, Optional, Sequence
+from typing import Any, Callable, Dict, List, Mapping, Sequence
 
 from motion_model.core import TaskModel
 from motion_model.core.segmentation import TaskSpec
@@ -60,7 +60,7 @@ class LockstepError(Exception):
 
 
 def node_parameters(name: str, config_dir: pathlib.Path,
-                    overrides: Optional[Mapping[str, Any]] = None) -> List[Any]:
+                    overrides: Mapping[str, Any] | None = None) -> List[Any]:
     """Return node `name`'s parameters: its config YAML, then `overrides`, sim time on.
 
     Parameters
@@ -329,7 +329,7 @@ class LockstepLoop:
         self.context.try_shutdown()
 
 
-def parse_args(argv: Optional[Sequence[str]]) -> argparse.Namespace:
+def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     """Return the options of ``juggling_sim``."""
     parser = argparse.ArgumentParser(
         prog='juggling_sim', description='Run the simulated juggling loop in lockstep (one '
@@ -347,7 +347,7 @@ def parse_args(argv: Optional[Sequence[str]]) -> argparse.Namespace:
     return parser.parse_args(argv)
 
 
-def main(argv: Optional[Sequence[str]] = None) -> int:
+def main(argv: Sequence[str] | None = None) -> int:
     """Console script ``juggling_sim``: a lockstep run with a model; print its summary."""
     args = parse_args(sys.argv[1:] if argv is None else argv)
     overrides = loop_config.loop_overrides(pathlib.Path(args.model), args.seed, args.task,

@@ -12,7 +12,7 @@ import argparse
 from dataclasses import dataclass
 import pathlib
 import sys
-from typing import Any, Callable, Dict, Optional, Sequence
+from typing import Any, Callable, Dict, Sequence
 
 from ament_index_python.packages import get_package_share_directory
 from motion_model import robot as robot_module
@@ -50,7 +50,7 @@ def default_task() -> pathlib.Path:
     return config_dir() / 'juggling_task.yaml'
 
 
-def yaml_parameters(node: str, directory: Optional[pathlib.Path] = None) -> Dict[str, Any]:
+def yaml_parameters(node: str, directory: pathlib.Path | None = None) -> Dict[str, Any]:
     """Return the parameters of `node` in its config YAML (``/node: ros__parameters:``).
 
     Parameters
@@ -66,7 +66,7 @@ def yaml_parameters(node: str, directory: Optional[pathlib.Path] = None) -> Dict
     return dict(section.get('ros__parameters', {}) or {})
 
 
-def loop_overrides(model_path: pathlib.Path, seed: int, task: Optional[str] = None,
+def loop_overrides(model_path: pathlib.Path, seed: int, task: str | None = None,
                    robot: str = 'planar') -> Dict[str, Dict[str, Any]]:
     """Return the demo's parameter overrides of the loop's nodes, per node name.
 
@@ -183,7 +183,7 @@ class LoopCommand:
             self.name, help=self.summary, description=self.doc.split('\n\n')[0],
             formatter_class=argparse.ArgumentDefaultsHelpFormatter))
 
-    def main(self, argv: Optional[Sequence[str]] = None) -> int:
+    def main(self, argv: Sequence[str] | None = None) -> int:
         """Run the command with the command-line options `argv`; return the exit code."""
         parser = self._options(argparse.ArgumentParser(
             prog=f'motion-model {self.name}', description=self.doc.split('\n\n')[0],
@@ -224,7 +224,7 @@ def with_loop_defaults(args: argparse.Namespace) -> argparse.Namespace:
     return args
 
 
-def run_domain_id(requested: Optional[int] = None) -> int:
+def run_domain_id(requested: int | None = None) -> int:
     """Return `requested`, or a ROS_DOMAIN_ID no other run holds, held until this process ends.
 
     Raises

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 import math
-from typing import Dict, List, Mapping, NamedTuple, Optional, Sequence, Tuple
+from typing import Dict, List, Mapping, NamedTuple, Sequence, Tuple
 
 from motion_model.core.segmentation import TaskSpec
 from motion_model.demo.run_log import AnalysisError, EventMark, FloatArray, PhaseMark, RunLog
@@ -88,7 +88,7 @@ def phase_intervals(log: RunLog, first_phase: str) -> List[PhaseInterval]:
     """
     intervals: List[PhaseInterval] = []
     cycle = 0
-    open_phase: Optional[PhaseMark] = None
+    open_phase: PhaseMark | None = None
     for mark in log.phases:
         if mark.kind == 'start':
             if mark.phase == first_phase:
@@ -153,17 +153,17 @@ class CycleMetrics:
     tossed: bool
     caught: bool
     dropped: bool
-    release_velocity: Optional[FloatArray]
-    catch_time: Optional[float]
-    closest_approach: Optional[float]
+    release_velocity: FloatArray | None
+    catch_time: float | None
+    closest_approach: float | None
     stray_tosses: int
     durations: Dict[str, float]
     reasons: Dict[str, str]
     tracking_rms: float
     tracking_max: float
     shape_distances: Dict[str, float]
-    replans: Optional[int]
-    catch_x: Optional[float] = None
+    replans: int | None
+    catch_x: float | None = None
 
     @property
     def shape_distance(self) -> float:
@@ -172,7 +172,7 @@ class CycleMetrics:
         return float(np.mean(values)) if values else math.nan
 
 
-def _closest_approach(log: RunLog, t0: float, t1: float) -> Optional[float]:
+def _closest_approach(log: RunLog, t0: float, t1: float) -> float | None:
     """Return the smallest hand-ball distance while the flying ball descends in [t0, t1] [m]."""
     ball = log.ball.between(t0, t1)
     if ball.times.size < 2 or log.ee.times.size == 0:
@@ -184,8 +184,8 @@ def _closest_approach(log: RunLog, t0: float, t1: float) -> Optional[float]:
     return float(np.min(np.linalg.norm(ball.values[descending] - hand, axis=1)))
 
 
-def _release_and_outcome(log: RunLog, toss: Optional[PhaseInterval],
-                         before: float) -> Tuple[Optional[EventMark], Optional[EventMark]]:
+def _release_and_outcome(log: RunLog, toss: PhaseInterval | None,
+                         before: float) -> Tuple[EventMark | None, EventMark | None]:
     """Return the cycle's release (a toss event of its toss phase) and how that flight ended."""
     if toss is None:
         return None, None
@@ -211,7 +211,7 @@ def min_toss_speed(spec: TaskSpec) -> float:
 
 
 def cycle_metrics(log: RunLog, first_phase: str,
-                  templates: Optional[Mapping[str, ShapeTemplate]] = None,
+                  templates: Mapping[str, ShapeTemplate] | None = None,
                   min_toss_speed: float = MIN_TOSS_SPEED) -> List[CycleMetrics]:
     """
     Cut a run into cycles and measure each one.
@@ -325,7 +325,7 @@ class RunSummary:
 
 
 def summarize(log: RunLog, metrics: Sequence[CycleMetrics], cycles: int,
-              replans: Optional[int] = None, refusals: Sequence[str] = ()) -> RunSummary:
+              replans: int | None = None, refusals: Sequence[str] = ()) -> RunSummary:
     """
     Sum a run up.
 

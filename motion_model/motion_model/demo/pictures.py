@@ -14,7 +14,7 @@ from __future__ import annotations
 from collections.abc import Callable
 import math
 import pathlib
-from typing import Dict, List, Mapping, Optional, Sequence, Union
+from typing import Dict, List, Mapping, Sequence, Union
 
 from motion_model.demo.metrics import phase_intervals
 from motion_model.demo.run_log import AnalysisError, RunLog
@@ -37,7 +37,7 @@ def _colours(phase_order: Sequence[str]) -> Dict[str, str]:
 
 def plot_trajectories(path: PathLike, demonstrations: Mapping[str, Sequence[Demonstration]],
                       log: RunLog, phase_order: Sequence[str],
-                      title: Optional[str] = None) -> None:
+                      title: str | None = None) -> None:
     """
     Draw the robot's trajectories over the demonstrations, like Fig. 3 of the paper (PNG).
 

@@ -12,7 +12,7 @@ import os
 import pathlib
 import signal
 import subprocess
-from typing import Any, Dict, IO, List, Optional, Sequence
+from typing import Any, Dict, IO, List, Sequence
 
 from ament_index_python.packages import get_package_prefix
 
@@ -50,7 +50,7 @@ def param_text(value: Any) -> str:
     return str(value)
 
 
-def cpu_seconds(pid: int) -> Optional[float]:
+def cpu_seconds(pid: int) -> float | None:
     """Return the CPU time (user + system) process `pid` used so far [s]; None without /proc."""
     try:
         fields = pathlib.Path(f'/proc/{pid}/stat').read_text().rsplit(')', 1)[1].split()
@@ -59,7 +59,7 @@ def cpu_seconds(pid: int) -> Optional[float]:
         return None
 
 
-def rss_bytes(pid: int) -> Optional[int]:
+def rss_bytes(pid: int) -> int | None:
     """Return the resident memory of process `pid` (VmRSS) [bytes]; None without /proc."""
     try:
         for line in pathlib.Path(f'/proc/{pid}/status').read_text().splitlines():
@@ -70,7 +70,7 @@ def rss_bytes(pid: int) -> Optional[int]:
     return None     # a zombie has no VmRSS line
 
 
-def group_rss_bytes(pgid: int) -> Optional[int]:
+def group_rss_bytes(pgid: int) -> int | None:
     """Return the resident memory of the processes of group `pgid` together [bytes].
 
     A node started with :class:`NodeProcess` leads a group of its own; the sum also counts a
@@ -126,9 +126,9 @@ class NodeProcess:
     """
 
     def __init__(self, name: str, domain: int, log_dir: pathlib.Path | str, *,
-                 params_file: Optional[str] = None, params: Optional[Dict[str, Any]] = None,
-                 remaps: Optional[Dict[str, str]] = None, args: Sequence[str] = (),
-                 command: Optional[Sequence[str]] = None, env: Optional[Dict[str, str]] = None,
+                 params_file: str | None = None, params: Dict[str, Any] | None = None,
+                 remaps: Dict[str, str] | None = None, args: Sequence[str] = (),
+                 command: Sequence[str] | None = None, env: Dict[str, str] | None = None,
                  nice: int = 0, prefix: Sequence[str] = ()) -> None:
         if command is None:
             cmd = [executable(name), *args]
@@ -148,8 +148,8 @@ class NodeProcess:
         self.nice = nice
         self.log_path = pathlib.Path(log_dir) / f'{name}.log'
         self._env = ros_env(domain, **(env or {}))
-        self.proc: Optional[subprocess.Popen[bytes]] = None
-        self._log: Optional[IO[bytes]] = None
+        self.proc: subprocess.Popen[bytes] | None = None
+        self._log: IO[bytes] | None = None
 
     def start(self) -> NodeProcess:
         """Start the process; return self."""
@@ -174,7 +174,7 @@ class NodeProcess:
         """Return whether the process is still running."""
         return self.proc is not None and self.proc.poll() is None
 
-    def stop(self, timeout: float = 10.0) -> Optional[int]:
+    def stop(self, timeout: float = 10.0) -> int | None:
         """Stop with SIGINT (then SIGKILL after `timeout` seconds); return the exit code."""
         if self.proc is None:
             return None
@@ -203,11 +203,11 @@ class NodeProcess:
         """Return the last `lines` lines of the output, indented."""
         return '\n'.join(f'    {line}' for line in self.output().splitlines()[-lines:])
 
-    def cpu_seconds(self) -> Optional[float]:
+    def cpu_seconds(self) -> float | None:
         """Return the CPU time the process used so far [s] (None where /proc is missing)."""
         return None if self.proc is None else cpu_seconds(self.proc.pid)
 
-    def rss_bytes(self) -> Optional[int]:
+    def rss_bytes(self) -> int | None:
         """Return the resident memory of the process and its group [bytes] (None: not running)."""
         proc = self.proc
         return None if proc is None or proc.poll() is not None else group_rss_bytes(proc.pid)

@@ -23,7 +23,7 @@ from __future__ import annotations
 
 import math
 import pathlib
-from typing import Any, Dict, List, NamedTuple, Optional, Sequence
+from typing import Any, Dict, List, NamedTuple, Sequence
 
 from motion_model.core.retarget import Retarget
 from motion_model.core.segmentation import TaskSpec
@@ -44,7 +44,7 @@ def is_reaching_task(spec: TaskSpec) -> bool:
 
 
 def reaching_world_parameters(world: Dict[str, Any], server: Dict[str, Any],
-                              retarget: Optional[Retarget]) -> Dict[str, Any]:
+                              retarget: Retarget | None) -> Dict[str, Any]:
     """Return the world's and the server's overrides for a (retargeted) reaching task.
 
     The target box and the jumps scale with a retargeting; the server's workspace is the box
@@ -91,7 +91,7 @@ def _speeds(times: np.ndarray, positions: np.ndarray) -> np.ndarray:
     return np.linalg.norm(np.gradient(positions, times, axis=0), axis=1)
 
 
-def reach_results(trials: Sequence[Any], retarget: Optional[Retarget] = None,
+def reach_results(trials: Sequence[Any], retarget: Retarget | None = None,
                   style: ReachStyle = ReachStyle()) -> List[ReachResult]:
     """Return a :class:`ReachResult` per finished reach of ``reaching_world``'s trials."""
     results = []

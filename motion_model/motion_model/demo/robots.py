@@ -14,7 +14,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 import pathlib
-from typing import Any, Dict, Mapping, Optional, Tuple
+from typing import Any, Dict, Mapping, Tuple
 
 from ament_index_python.packages import get_package_share_directory, PackageNotFoundError
 from motion_model.core.errors import InputError
@@ -93,7 +93,7 @@ class RobotDefinition:
     base_link: str
     tip_link: str
     nodes: Dict[str, Dict[str, Any]] = field(default_factory=dict)
-    retarget: Optional[Retarget] = None
+    retarget: Retarget | None = None
     source: str = '<memory>'
 
     def node_parameters(self, node: str) -> Dict[str, Any]:
@@ -105,7 +105,7 @@ class RobotDefinition:
         return params
 
 
-def _retarget(data: Any, where: str) -> Optional[Retarget]:
+def _retarget(data: Any, where: str) -> Retarget | None:
     if data is None:
         return None
     if not isinstance(data, Mapping):

@@ -32,7 +32,7 @@ import pathlib
 import signal
 import sys
 import time
-from typing import Any, Dict, List, Optional, Sequence, Tuple, TYPE_CHECKING
+from typing import Any, Dict, List, Sequence, Tuple, TYPE_CHECKING
 
 from motion_model.core import ModelError, TaskModel
 from motion_model.core.execution import ExecutionError, TaskExecutor
@@ -558,7 +558,7 @@ def _chain(robot: str, arm: Dict[str, Any]) -> Any:
     return lambda q: kinematics.chain_points(q) @ rotation.T + translation
 
 
-def _end_radius(spec: TaskSpec, phase: str) -> Optional[float]:
+def _end_radius(spec: TaskSpec, phase: str) -> float | None:
     """Return the radius [m] of a phase's position_reached end criterion (None without one)."""
     reached = spec.phase(phase).criteria('position_reached')
     return float(reached[0].radius) if reached else None

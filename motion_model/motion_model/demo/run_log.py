@@ -50,7 +50,7 @@ class Series(NamedTuple):
         keep = (self.times >= t0) & (self.times <= t1)
         return Series(self.times[keep], self.values[keep])
 
-    def at(self, t: Union[float, ArrayLike]) -> FloatArray:
+    def at(self, t: float | ArrayLike) -> FloatArray:
         """
         Interpolate linearly at ``t``, holding the first and last values outside.
 

@@ -23,7 +23,7 @@ shape.
 from __future__ import annotations
 
 import math
-from typing import Optional, Sequence, Tuple
+from typing import Sequence, Tuple
 
 from motion_model.core.basis import DEFAULT_SAMPLES, tau_grid
 from motion_model.demo.run_log import AnalysisError, FloatArray
@@ -118,7 +118,7 @@ class ShapeTemplate:
     """
 
     def __init__(self, phase: str, residual: ArrayLike, own_distances: Sequence[float] = (),
-                 end_radius: Optional[float] = None) -> None:
+                 end_radius: float | None = None) -> None:
         self.phase = phase
         self.own_distances = tuple(float(d) for d in own_distances)
         self.end_radius = end_radius
@@ -132,7 +132,7 @@ class ShapeTemplate:
     @classmethod
     def from_demonstrations(cls, phase: str, demonstrations: Sequence[Demonstration],
                             n_samples: int = DEFAULT_SAMPLES,
-                            end_radius: Optional[float] = None) -> 'ShapeTemplate':
+                            end_radius: float | None = None) -> 'ShapeTemplate':
         """
         Average the demonstrations of a phase.
 

@@ -18,7 +18,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 import math
 import time
-from typing import Any, List, Optional
+from typing import Any, List
 
 from geometry_msgs.msg import PointStamped, PoseStamped
 from motion_model.nodes._common import (declare_parameters, LATCHED, Param, PHASE_QOS,
@@ -65,18 +65,18 @@ class ReachTrial:
     start: np.ndarray                       # the hand at the phase's start [m]
     target: np.ndarray
     jump_time: float = math.nan             # when the target jumped (NaN: it did not)
-    new_target: Optional[np.ndarray] = None
+    new_target: np.ndarray | None = None
     planned_after_jump: float = math.nan    # the server's first plan after the jump
     #: The same two instants on the process's monotonic clock [s]: in lockstep (simulated time
     #: stands still while the callbacks run) their difference is what the replan took.
     jump_wall: float = math.nan
     planned_wall: float = math.nan
     ended: float = math.nan                 # the reach phase's end
-    end: Optional[np.ndarray] = None        # the hand there [m]
+    end: np.ndarray | None = None        # the hand there [m]
     held: float = math.nan                  # the hold phase's end (the hand at rest before)
-    rest: Optional[np.ndarray] = None       # the hand there [m]: the reach's end point
+    rest: np.ndarray | None = None       # the hand there [m]: the reach's end point
     due_jump: float = math.nan              # when the jump is due (NaN: none)
-    jump_to: Optional[np.ndarray] = field(default=None, repr=False)
+    jump_to: np.ndarray | None = field(default=None, repr=False)
     #: The hand during the reach and the hold: rows (t [s], x, y, z [m]) as ee_pose stamped
     #: them.
     path: List[tuple[float, float, float, float]] = field(default_factory=list, repr=False)
@@ -112,7 +112,7 @@ class ReachingWorldNode(Node):
         self._hold = str(value('hold_phase'))
         self._frame_id = str(value('frame_id'))
         self.trials: List[ReachTrial] = []
-        self._hand: Optional[np.ndarray] = None
+        self._hand: np.ndarray | None = None
         self._target_pub = self.create_publisher(PointStamped, 'target', LATCHED)
         self.create_subscription(PhaseEvent, 'phase', self._on_phase, PHASE_QOS)
         self.create_subscription(PoseStamped, 'ee_pose', self._on_pose, STREAM_IN, raw=True)
@@ -195,7 +195,7 @@ class ReachingWorldNode(Node):
             trial.planned_after_jump, trial.planned_wall = self._now(), time.monotonic()
 
 
-def main(args: Optional[List[str]] = None) -> None:
+def main(args: List[str] | None = None) -> None:
     """Run the node until shut down."""
     run_node(ReachingWorldNode, args)
 

@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import bisect
 import math
-from typing import List, NamedTuple, Optional, Sequence, Tuple, Union
+from typing import List, NamedTuple, Sequence, Tuple
 
 from motion_model.robot.errors import TrajectoryError
 import numpy as np
@@ -34,8 +34,8 @@ class JointState(NamedTuple):
     """
 
     positions: ArrayLike
-    velocities: Optional[ArrayLike] = None
-    accelerations: Optional[ArrayLike] = None
+    velocities: ArrayLike | None = None
+    accelerations: ArrayLike | None = None
 
 
 class JointTrajectory(NamedTuple):
@@ -55,12 +55,12 @@ class JointTrajectory(NamedTuple):
 
     times_from_start: FloatArray
     positions: FloatArray
-    velocities: Optional[FloatArray]
-    accelerations: Optional[FloatArray]
+    velocities: FloatArray | None
+    accelerations: FloatArray | None
 
 
-def _point_rows(values: Optional[ArrayLike], k: int, names: Sequence[str], what: str,
-                required: bool) -> Optional[FloatArray]:
+def _point_rows(values: ArrayLike | None, k: int, names: Sequence[str], what: str,
+                required: bool) -> FloatArray | None:
     """Return per-point values as (k, n), None when absent; raise naming the bad point."""
     n = len(names)
     if values is None:
@@ -105,8 +105,8 @@ def _point_rows(values: Optional[ArrayLike], k: int, names: Sequence[str], what:
 
 def validate_trajectory(expected_names: Sequence[str], names: Sequence[str],
                         times_from_start: ArrayLike, positions: ArrayLike,
-                        velocities: Optional[ArrayLike] = None,
-                        accelerations: Optional[ArrayLike] = None) -> JointTrajectory:
+                        velocities: ArrayLike | None = None,
+                        accelerations: ArrayLike | None = None) -> JointTrajectory:
     """
     Check a joint trajectory and put its columns in the expected joint order.
 
@@ -299,7 +299,7 @@ class JointTrajectoryFollower:
     """
 
     def __init__(self, joint_names: Sequence[str],
-                 initial_positions: Optional[ArrayLike] = None) -> None:
+                 initial_positions: ArrayLike | None = None) -> None:
         self.joint_names = tuple(joint_names)
         if len(set(self.joint_names)) != len(self.joint_names) or not self.joint_names:
             raise TrajectoryError(f'joint_names: expected distinct names, got '
@@ -310,19 +310,19 @@ class JointTrajectoryFollower:
         self._starts: List[float] = []
         self._coefs: List[FloatArray] = []
         self._holds: List[bool] = []
-        self._end_time: Optional[float] = None
-        self._start_time: Optional[float] = None
+        self._end_time: float | None = None
+        self._start_time: float | None = None
         if initial_positions is not None:
             self._hold(-math.inf, self._vector(initial_positions, 'initial_positions'))
 
     # -- reference -------------------------------------------------------------------------
     @property
-    def start_time(self) -> Optional[float]:
+    def start_time(self) -> float | None:
         """Return when the current trajectory started [s] (None before the first)."""
         return self._start_time
 
     @property
-    def end_time(self) -> Optional[float]:
+    def end_time(self) -> float | None:
         """Return when the current trajectory's last point applies [s] (None before the first)."""
         return self._end_time
 
@@ -342,7 +342,7 @@ class JointTrajectoryFollower:
         self._coefs.append(coefs)
         self._holds.append(True)
 
-    def _state(self, current_state: Union[JointState, ArrayLike, None], start: float,
+    def _state(self, current_state: JointState | ArrayLike | None, start: float,
                now: float) -> Tuple[FloatArray, FloatArray, FloatArray]:
         """Return the state the new trajectory starts from at ``start``."""
         if self._starts and (start > now or current_state is None):
@@ -368,9 +368,9 @@ class JointTrajectoryFollower:
         return q, qd, qdd
 
     def set_trajectory(self, start_time: float, times_from_start: ArrayLike,
-                       positions: ArrayLike, velocities: Optional[ArrayLike],
-                       accelerations: Optional[ArrayLike], now: float,
-                       current_state: Union[JointState, ArrayLike, None] = None) -> float:
+                       positions: ArrayLike, velocities: ArrayLike | None,
+                       accelerations: ArrayLike | None, now: float,
+                       current_state: JointState | ArrayLike | None = None) -> float:
         """
         Follow a new trajectory from ``start_time`` on, replacing the rest of the current one.
 

@@ -11,7 +11,7 @@ torques fit, or refuses it. Nothing outside a limit passes these functions silen
 from __future__ import annotations
 
 import math
-from typing import List, NamedTuple, Optional, Tuple
+from typing import List, NamedTuple, Tuple
 
 from motion_model.robot.errors import LimitError, ParameterError
 from motion_model.robot.kinematics import JointLimits, Kinematics
@@ -48,7 +48,7 @@ class JointPlan(NamedTuple):
     positions: FloatArray
     velocities: FloatArray
     accelerations: FloatArray
-    manipulability: Optional[FloatArray] = None
+    manipulability: FloatArray | None = None
 
     def tail(self, first: int) -> 'JointPlan':
         """
@@ -199,7 +199,7 @@ def joint_torques(kinematics: Kinematics, plan: JointPlan) -> Tuple[FloatArray, 
 
 
 def check_limits(plan: JointPlan, limits: JointLimits,
-                 kinematics: Optional[Kinematics] = None) -> List[Violation]:
+                 kinematics: Kinematics | None = None) -> List[Violation]:
     """
     Every limit the plan breaks: position, velocity, acceleration where limited, effort.
 
@@ -258,7 +258,7 @@ def check_limits(plan: JointPlan, limits: JointLimits,
 
 
 def require_within(plan: JointPlan, limits: JointLimits,
-                   kinematics: Optional[Kinematics] = None) -> None:
+                   kinematics: Kinematics | None = None) -> None:
     """
     Raise :class:`LimitError` listing every limit the plan breaks (see :func:`check_limits`).
 
@@ -275,7 +275,7 @@ def require_within(plan: JointPlan, limits: JointLimits,
 
 
 def _needed_scale(plan: JointPlan, limits: JointLimits,
-                  kinematics: Optional[Kinematics]) -> Tuple[float, str]:
+                  kinematics: Kinematics | None) -> Tuple[float, str]:
     """Return the smallest time scale that fits speed, acceleration and effort, and why."""
     names = plan.joint_names
     speed = np.max(np.abs(plan.velocities), axis=0) / limits.velocity
@@ -334,7 +334,7 @@ def _scaled(plan: JointPlan, scale: float) -> JointPlan:
 
 
 def retime(plan: JointPlan, limits: JointLimits, max_scale: float,
-           kinematics: Optional[Kinematics] = None) -> Tuple[JointPlan, float]:
+           kinematics: Kinematics | None = None) -> Tuple[JointPlan, float]:
     """
     Slow a plan down uniformly until its velocities (and accelerations) fit the limits.
 

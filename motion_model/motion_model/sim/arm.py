@@ -13,7 +13,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 import math
-from typing import Callable, Optional, Sequence, Tuple, Union
+from typing import Callable, Sequence, Tuple
 
 from motion_model.sim.errors import ParameterError, UnreachableError
 from motion_model.sim.world import GRAVITY
@@ -194,8 +194,8 @@ class ArmParams:
     actuator_time_constant_s: float = 0.005
     bandwidth_hz: float = 15.0
     damping_ratio: float = 0.9
-    kp: Optional[Pair] = None
-    kd: Optional[Pair] = None
+    kp: Pair | None = None
+    kd: Pair | None = None
     gravity_compensation: bool = True
     elbow: str = 'up'
     internal_step_s: float = 0.001
@@ -253,7 +253,7 @@ class PlanarArm:
     #: Joint names, for ``sensor_msgs/JointState``.
     joint_names = ('shoulder', 'elbow')
 
-    def __init__(self, params: Optional[ArmParams] = None) -> None:
+    def __init__(self, params: ArmParams | None = None) -> None:
         self.params = params if params is not None else ArmParams()
         p = self.params
         self._lengths = (float(p.link_lengths[0]), float(p.link_lengths[1]))
@@ -291,7 +291,7 @@ class PlanarArm:
         """Return the Jacobian (2, 2) [m/rad] at ``joint_positions`` [rad]."""
         return jacobian(joint_positions, self._lengths)
 
-    def inverse_kinematics(self, point: ArrayLike, elbow: Optional[str] = None) -> FloatArray:
+    def inverse_kinematics(self, point: ArrayLike, elbow: str | None = None) -> FloatArray:
         """
         Joint positions that put the end effector at ``point``.
 
@@ -460,7 +460,7 @@ class PlanarArm:
         return self._setpoint - self.ee_position
 
     # -- commands ---------------------------------------------------------------------------
-    def reset(self, ee_position: Optional[ArrayLike] = None) -> None:
+    def reset(self, ee_position: ArrayLike | None = None) -> None:
         """
         Put the arm at rest at ``ee_position`` (default ``params.initial_position``) [m].
 
@@ -483,8 +483,8 @@ class PlanarArm:
         self._time = 0.0
 
     def step(self, dt: float, setpoint_xz: ArrayLike,
-             setpoint_velocity_xz: Optional[ArrayLike] = None,
-             setpoint_acceleration_xz: Optional[ArrayLike] = None) -> None:
+             setpoint_velocity_xz: ArrayLike | None = None,
+             setpoint_acceleration_xz: ArrayLike | None = None) -> None:
         """
         Advance the arm by ``dt`` towards a setpoint.
 
@@ -515,7 +515,7 @@ class PlanarArm:
                     else _vector(setpoint_velocity_xz, 'setpoint_velocity_xz'))
         q_target, clamped = self._joint_target(setpoint)
         q0, qd0 = self._q_ref, self._qd_ref
-        qdd1: Optional[FloatArray] = None
+        qdd1: FloatArray | None = None
         if velocity is None:
             qd1 = np.clip((q_target - q0) / dt, -self._vmax, self._vmax)
         else:
@@ -644,9 +644,9 @@ class PlanarArm:
             -l1 * math.cos(q[0]) * qd[0] ** 2 - l2 * math.cos(q[0] + q[1]) * w12 ** 2,
             -l1 * math.sin(q[0]) * qd[0] ** 2 - l2 * math.sin(q[0] + q[1]) * w12 ** 2])
 
-    def _substep(self, h: float, q_ref: Union[Sequence[float], FloatArray],
-                 qd_ref: Union[Sequence[float], FloatArray],
-                 feedforward: Optional[Tuple[float, float]] = None) -> None:
+    def _substep(self, h: float, q_ref: Sequence[float] | FloatArray,
+                 qd_ref: Sequence[float] | FloatArray,
+                 feedforward: Tuple[float, float] | None = None) -> None:
         """Integrate controller, actuator and dynamics over one sub-step of ``h`` [s].
 
         ``feedforward`` [N m] replaces the gravity compensation (it includes it).
@@ -670,7 +670,7 @@ class PlanarArm:
         self._qdd = np.array(state[6:8])
 
     def _advance(self, state: Tuple[float, ...], h: float, r1: float, r2: float, rw1: float,
-                 rw2: float, feedforward: Optional[Tuple[float, float]]) -> Tuple[float, ...]:
+                 rw2: float, feedforward: Tuple[float, float] | None) -> Tuple[float, ...]:
         """Return the state (:meth:`_state`) one sub-step of ``h`` [s] later.
 
         In scalars, not 2-vectors: this runs a thousand times per simulated second, and the

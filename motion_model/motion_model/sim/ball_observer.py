@@ -13,7 +13,7 @@ and the trajectory server replans, as the paper's robot does for a moving target
 from __future__ import annotations
 
 import math
-from typing import List, Optional
+from typing import List
 
 from motion_model.sim.errors import ParameterError, StateError
 from motion_model.sim.world import ball_state, CatchTarget, GRAVITY, time_to_height
@@ -61,7 +61,7 @@ class BallObserver:
         self._points: List[FloatArray] = []
         # The fit of the observations so far: a node asks for the target at every hand pose,
         # several times per new observation.
-        self._fit: Optional[tuple[float, FloatArray, FloatArray]] = None
+        self._fit: tuple[float, FloatArray, FloatArray] | None = None
 
     @property
     def observations(self) -> int:
@@ -69,7 +69,7 @@ class BallObserver:
         return len(self._times)
 
     @property
-    def last_time(self) -> Optional[float]:
+    def last_time(self) -> float | None:
         """Return the time of the flight's last observation [s] (None before the first)."""
         return self._times[-1] if self._times else None
 
@@ -107,7 +107,7 @@ class BallObserver:
         self._fit = None
         return seen
 
-    def estimate(self) -> Optional[tuple[float, FloatArray, FloatArray]]:
+    def estimate(self) -> tuple[float, FloatArray, FloatArray] | None:
         """
         Fit the flight to the observations.
 
@@ -131,7 +131,7 @@ class BallObserver:
         self._fit = (self._times[-1], solution[0], solution[1])
         return self._fit
 
-    def catch_target(self, height: float) -> Optional[CatchTarget]:
+    def catch_target(self, height: float) -> CatchTarget | None:
         """
         Where and when the ball, as fitted, crosses ``height`` [m] descending.
 

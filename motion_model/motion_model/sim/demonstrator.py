@@ -28,7 +28,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 import math
-from typing import List, NamedTuple, Optional, Protocol, Tuple
+from typing import List, NamedTuple, Protocol, Tuple
 
 from motion_model.core.segmentation.filter import CausalDifferentiator
 from motion_model.core.segmentation.spec import FilterSpec
@@ -247,8 +247,8 @@ class VirtualDemonstrator:
 
     def __init__(self, seed: int = 0, rate_hz: float = 240.0, noise_m: float = 0.0005,
                  fumble_rate: float = 0.08, glitch_rate_hz: float = 0.05,
-                 style: Optional[Style] = None, world_params: Optional[WorldParams] = None,
-                 filter_spec: Optional[FilterSpec] = None) -> None:
+                 style: Style | None = None, world_params: WorldParams | None = None,
+                 filter_spec: FilterSpec | None = None) -> None:
         for name, value in (('rate_hz', rate_hz),):
             if not (math.isfinite(value) and value > 0.0):
                 raise ParameterError(f'{name}: expected > 0, got {value}')
@@ -268,7 +268,7 @@ class VirtualDemonstrator:
         self.world_params = world_params if world_params is not None else WorldParams()
         self.filter_spec = filter_spec if filter_spec is not None else FilterSpec()
 
-    def juggle(self, n_cycles: int, world: Optional[World] = None) -> Recording:
+    def juggle(self, n_cycles: int, world: World | None = None) -> Recording:
         """
         Record ``n_cycles`` juggling cycles.
 
@@ -302,7 +302,7 @@ class _Session:
     """One recording: plans the movements cycle by cycle and samples them through the world."""
 
     def __init__(self, performer: VirtualDemonstrator, n_cycles: int,
-                 world: Optional[World] = None) -> None:
+                 world: World | None = None) -> None:
         self.performer = performer
         self.style = performer.style
         self.n_cycles = n_cycles
@@ -441,7 +441,7 @@ class _Session:
             seed=self.performer.seed)
 
     def _cycle(self, t: float, start: _State, next_start: _State,
-               fumble: Optional[str]) -> Tuple[int, int, int, int]:
+               fumble: str | None) -> Tuple[int, int, int, int]:
         """Plan and sample one cycle from ``t``; return the last samples of its 4 phases."""
         style = self.style
         rng = self.rng

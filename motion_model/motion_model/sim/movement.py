@@ -11,7 +11,7 @@ virtual demonstrators (juggling, :mod:`motion_model.sim.demonstrator`, and reach
 
 from __future__ import annotations
 
-from typing import List, NamedTuple, Optional, Sequence, Tuple
+from typing import List, NamedTuple, Sequence, Tuple
 
 from motion_model.sim.errors import StateError
 import numpy as np
@@ -34,8 +34,8 @@ class State(NamedTuple):
     a: FloatArray
 
 
-def state(p: ArrayLike, v: Optional[ArrayLike] = None,
-          a: Optional[ArrayLike] = None) -> State:
+def state(p: ArrayLike, v: ArrayLike | None = None,
+          a: ArrayLike | None = None) -> State:
     """Return a :class:`State`; a missing velocity or acceleration is zero."""
     position = np.array(p, dtype=float)
     zero = np.zeros_like(position)

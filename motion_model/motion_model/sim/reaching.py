@@ -35,7 +35,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 import math
-from typing import Any, Dict, List, NamedTuple, Optional, Sequence, Tuple
+from typing import Any, Dict, List, NamedTuple, Sequence, Tuple
 
 from motion_model.sim.errors import ParameterError, StateError
 from motion_model.sim.movement import arc, Movement, state
@@ -302,7 +302,7 @@ class ReachingRecording:
         return [truth for truth in self.truth if truth.phase == phase]
 
     def hand(self, times: ArrayLike,
-             uncorrected: Optional[int] = None) -> Tuple[FloatArray, FloatArray, FloatArray]:
+             uncorrected: int | None = None) -> Tuple[FloatArray, FloatArray, FloatArray]:
         """
         Return the hand's movement at any times: position, velocity, acceleration.
 
@@ -334,7 +334,7 @@ class ReachingRecording:
 
 def double_step_path(times: ArrayLike, start: ArrayLike, target: ArrayLike,
                      new_target: ArrayLike, jump_after_s: float,
-                     style: ReachStyle = ReachStyle(), duration_s: Optional[float] = None,
+                     style: ReachStyle = ReachStyle(), duration_s: float | None = None,
                      scale: float = 1.0, time_scale: float = 1.0
                      ) -> Tuple[FloatArray, FloatArray]:
     """
@@ -424,7 +424,7 @@ class _Plan:
         self.end = start.copy()          # where the hand is once every movement is done
 
     def add(self, t0: float, duration: float, displacement: FloatArray, skew: float,
-            bow: Optional[FloatArray] = None) -> Movement:
+            bow: FloatArray | None = None) -> Movement:
         extra = [] if bow is None else [(arc(), bow)]
         movement = Movement(t0, duration, state(np.zeros(_DIMS)), state(displacement),
                             skew=skew, extra=extra)
@@ -434,7 +434,7 @@ class _Plan:
         return movement
 
     def evaluate(self, t: FloatArray,
-                 movements: Optional[Sequence[Movement]] = None) -> Tuple[FloatArray, ...]:
+                 movements: Sequence[Movement] | None = None) -> Tuple[FloatArray, ...]:
         """Return the state (p, v, a), each (k, 6), of the start plus ``movements`` (all).
 
         ``t`` (k,) must increase.
@@ -495,7 +495,7 @@ class ReachingDemonstrator:
 
     def __init__(self, seed: int = 0, rate_hz: float = 240.0, noise_m: float = 0.0005,
                  angle_noise_deg: float = 0.1, glitch_rate_hz: float = 0.05,
-                 jump_fraction: float = 1.0 / 3.0, style: Optional[ReachStyle] = None) -> None:
+                 jump_fraction: float = 1.0 / 3.0, style: ReachStyle | None = None) -> None:
         if not (math.isfinite(rate_hz) and rate_hz > 0.0):
             raise ParameterError(f'rate_hz: expected > 0, got {rate_hz}')
         for name, value in (('noise_m', noise_m), ('angle_noise_deg', angle_noise_deg),
@@ -767,7 +767,7 @@ def truth_to_dict(recording: ReachingRecording) -> Dict[str, Any]:
     def point(values: FloatArray) -> List[float]:
         return [round(float(v), 5) for v in values]
 
-    def seconds(value: float) -> Optional[float]:
+    def seconds(value: float) -> float | None:
         return None if math.isnan(value) else round(float(value), 6)
 
     trials = []

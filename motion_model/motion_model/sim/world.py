@@ -12,7 +12,7 @@ import dataclasses
 from dataclasses import dataclass
 import enum
 import math
-from typing import Any, ClassVar, Dict, List, NamedTuple, Optional, Tuple, Union
+from typing import Any, ClassVar, Dict, List, NamedTuple, Tuple
 
 from motion_model.core.retarget import Retarget
 from motion_model.sim.errors import ParameterError, StateError
@@ -39,7 +39,7 @@ def _plane_vector(value: ArrayLike, name: str) -> FloatArray:
     return array
 
 
-def ball_state(p0: ArrayLike, v0: ArrayLike, t: Union[float, ArrayLike],
+def ball_state(p0: ArrayLike, v0: ArrayLike, t: float | ArrayLike,
                gravity: float = GRAVITY) -> Tuple[FloatArray, FloatArray]:
     """
     Position and velocity of a ball in free flight (gravity only, no drag).
@@ -76,7 +76,7 @@ def ball_state(p0: ArrayLike, v0: ArrayLike, t: Union[float, ArrayLike],
 
 
 def time_to_height(p0: ArrayLike, v0: ArrayLike, z: float,
-                   gravity: float = GRAVITY) -> Optional[float]:
+                   gravity: float = GRAVITY) -> float | None:
     """
     Time at which a ball in free flight crosses height ``z`` while descending.
 
@@ -220,7 +220,7 @@ class WorldParams:
     """
 
     catch_radius: float = 0.05
-    catch_height: Optional[float] = None
+    catch_height: float | None = None
     floor_z: float = -0.5
     toss_acceleration_threshold: float = -12.0
     min_toss_duration_s: float = 0.05
@@ -284,7 +284,7 @@ class _CausalDerivative:
     """Causal derivative of a sampled vector: backward difference, first-order low-pass."""
 
     def __init__(self) -> None:
-        self._last: Optional[FloatArray] = None
+        self._last: FloatArray | None = None
         self._value = np.zeros(2)
 
     def update(self, dt: float, sample: FloatArray, cutoff_hz: float) -> FloatArray:
@@ -320,17 +320,17 @@ class JugglingWorld:
 
     """
 
-    def __init__(self, params: Optional[WorldParams] = None) -> None:
+    def __init__(self, params: WorldParams | None = None) -> None:
         self.params = params if params is not None else WorldParams()
         self._state = BallState.HELD
-        self._time: Optional[float] = None
+        self._time: float | None = None
         self._hand_position = np.zeros(2)
         self._hand_velocity = np.zeros(2)
         self._hand_acceleration = np.zeros(2)
         self._velocity_estimator = _CausalDerivative()
         self._acceleration_estimator = _CausalDerivative()
-        self._toss_start: Optional[float] = None
-        self._release: Optional[WorldEvent] = None
+        self._toss_start: float | None = None
+        self._release: WorldEvent | None = None
         self._floor_time = math.inf
         self._ball_position = np.zeros(2)
         self._ball_velocity = np.zeros(2)
@@ -348,7 +348,7 @@ class JugglingWorld:
         return self._state in (BallState.HELD, BallState.CAUGHT)
 
     @property
-    def time(self) -> Optional[float]:
+    def time(self) -> float | None:
         """Return the time of the last :meth:`step` [s]; None before the first."""
         return self._time
 
@@ -378,13 +378,13 @@ class JugglingWorld:
         return self._hand_acceleration.copy()
 
     @property
-    def last_release(self) -> Optional[WorldEvent]:
+    def last_release(self) -> WorldEvent | None:
         """Return the ``'toss'`` event of the current or last flight (None before one)."""
         return self._release
 
     # -- commands ---------------------------------------------------------------------------
-    def step(self, t: float, hand_position: ArrayLike, hand_velocity: Optional[ArrayLike] = None,
-             hand_acceleration: Optional[ArrayLike] = None) -> List[WorldEvent]:
+    def step(self, t: float, hand_position: ArrayLike, hand_velocity: ArrayLike | None = None,
+             hand_acceleration: ArrayLike | None = None) -> List[WorldEvent]:
         """
         Advance the world to time ``t`` with the hand's new state.
 
@@ -439,7 +439,7 @@ class JugglingWorld:
                 events.append(self._do_release())
         return events
 
-    def release(self) -> Optional[WorldEvent]:
+    def release(self) -> WorldEvent | None:
         """
         Release the ball now with the hand's last position and velocity.
 
@@ -471,7 +471,7 @@ class JugglingWorld:
             return self.params.catch_height
         return float(self._hand_position[1])
 
-    def catch_target(self, height: Optional[float] = None) -> Optional[CatchTarget]:
+    def catch_target(self, height: float | None = None) -> CatchTarget | None:
         """
         Where and when the flying ball will cross the catch height while descending.
 
@@ -537,7 +537,7 @@ class JugglingWorld:
         self._drop_time = math.inf
 
     def _fly(self, t0: float, hand0: FloatArray, t1: float,
-             hand1: FloatArray) -> Optional[WorldEvent]:
+             hand1: FloatArray) -> WorldEvent | None:
         """
         Move the flying ball from ``t0`` to ``t1``; return a catch or drop event, if any.
 

@@ -24,7 +24,7 @@ import dataclasses
 from dataclasses import dataclass
 import heapq
 import itertools
-from typing import List, Optional, Tuple
+from typing import List, Tuple
 
 from motion_model.core.segmentation import CausalDifferentiator, FilterSpec, SegmentationError
 from motion_model.sim.errors import SimError
@@ -96,8 +96,8 @@ class Happening:
 
     __slots__ = ('event', 'fallback', 'reset', 'error')
 
-    def __init__(self, event: Optional[WorldEvent], fallback: bool = False,
-                 reset: bool = False, error: Optional[str] = None) -> None:
+    def __init__(self, event: WorldEvent | None, fallback: bool = False,
+                 reset: bool = False, error: str | None = None) -> None:
         self.event = event
         self.fallback = fallback
         self.reset = reset
@@ -118,17 +118,17 @@ class WorldTimeline:
         file's filter); None: the world's own low-pass differences.
     """
 
-    def __init__(self, world: JugglingWorld, rules: Optional[PhaseRules] = None,
-                 differentiator: Optional[CausalDifferentiator] = None) -> None:
+    def __init__(self, world: JugglingWorld, rules: PhaseRules | None = None,
+                 differentiator: CausalDifferentiator | None = None) -> None:
         self.world = world
         self.rules = rules if rules is not None else PhaseRules()
         self._filter = differentiator
         # (time [s], arrival order, kind, hand position [x, z] or [x, y, z] or None).
-        self._queue: List[Tuple[float, int, int, Optional[FloatArray]]] = []
+        self._queue: List[Tuple[float, int, int, FloatArray | None]] = []
         self._order = itertools.count()
         # Whether the toss criterion may fire; None until the first phase event: with no server
         # or segmenter around it always may, as in the paper's virtual world.
-        self._armed: Optional[bool] = None
+        self._armed: bool | None = None
         self.fallback_releases = 0
 
     @property
@@ -137,7 +137,7 @@ class WorldTimeline:
         return len(self._queue)
 
     @property
-    def next_time(self) -> Optional[float]:
+    def next_time(self) -> float | None:
         """Return the time of the earliest pose or boundary waiting [s] (None: none waits)."""
         return self._queue[0][0] if self._queue else None
 

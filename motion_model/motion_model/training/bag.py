@@ -23,7 +23,7 @@ import pathlib
 import sqlite3
 import struct
 import sys
-from typing import Any, Dict, Iterable, Iterator, List, NamedTuple, Optional, Sequence, Tuple
+from typing import Any, Dict, Iterable, Iterator, List, NamedTuple, Sequence, Tuple
 from typing import Union
 import warnings
 
@@ -140,13 +140,13 @@ class BagDamage(NamedTuple):
 
     problems: Tuple[str, ...]
     n_read: Dict[str, int]
-    n_recorded: Optional[Dict[str, int]]
-    read_until_s: Optional[float]
-    lost_until_s: Optional[float]
+    n_recorded: Dict[str, int] | None
+    read_until_s: float | None
+    lost_until_s: float | None
     lost_until_is_end: bool
 
     @property
-    def n_lost(self) -> Optional[int]:
+    def n_lost(self) -> int | None:
         """Return the messages of the topics read that were recorded but not read, or None."""
         if self.n_recorded is None:
             return None
@@ -257,11 +257,11 @@ class BagRecording(NamedTuple):
     epoch_ns: int
     frame_id: str
     pose_topic: str
-    events_topic: Optional[str]
+    events_topic: str | None
     n_duplicates: int
     custom_data: Dict[str, str]
-    damage: Optional[BagDamage] = None
-    orientations: Optional[FloatArray] = None
+    damage: BagDamage | None = None
+    orientations: FloatArray | None = None
     targets: Tuple[TargetRecord, ...] = ()
 
 
@@ -423,13 +423,13 @@ class _Messages(NamedTuple):
     quaternions: List[Tuple[float, float, float, float]]
     events_raw: List[Tuple[int, str, FloatArray, FloatArray]]
     targets_raw: List[Tuple[int, str, FloatArray]]
-    frame_id: Optional[str]
+    frame_id: str | None
     custom: Dict[str, str]
-    damage: Optional[BagDamage]
+    damage: BagDamage | None
 
 
 def _select(bag: pathlib.Path, connections: Sequence[Connection], pose_topic: str,
-            events_topic: Optional[str], events_required: bool,
+            events_topic: str | None, events_required: bool,
             target_topics: Sequence[str] = ()) -> Tuple[List[Connection], List[Connection]]:
     """Return the pose connections, and those of the events and the targets.
 
@@ -450,11 +450,11 @@ def _select(bag: pathlib.Path, connections: Sequence[Connection], pose_topic: st
 
 def _decode(bag: pathlib.Path, pose_conns: List[Connection], event_conns: List[Connection],
             messages: Iterator[Tuple[Connection, bytes]], total: int,
-            progress: Optional[bool]) -> Tuple[List[int], List[Tuple[float, float, float]],
-                                               List[Tuple[float, float, float, float]],
-                                               List[Tuple[int, str, FloatArray, FloatArray]],
-                                               List[Tuple[int, str, FloatArray]],
-                                               Optional[str]]:
+            progress: bool | None) -> Tuple[List[int], List[Tuple[float, float, float]],
+                                            List[Tuple[float, float, float, float]],
+                                            List[Tuple[int, str, FloatArray, FloatArray]],
+                                            List[Tuple[int, str, FloatArray]],
+                                            str | None]:
     """Decode pose, event and target messages.
 
     Returns stamps [ns], positions, orientations, events, targets and the first frame_id.
@@ -468,7 +468,7 @@ def _decode(bag: pathlib.Path, pose_conns: List[Connection], event_conns: List[C
     quaternions: List[Tuple[float, float, float, float]] = []
     events_raw: List[Tuple[int, str, FloatArray, FloatArray]] = []
     targets_raw: List[Tuple[int, str, FloatArray]] = []
-    frame_id: Optional[str] = None
+    frame_id: str | None = None
     with tqdm(total=total, desc=bag.name, unit='msg', file=sys.stderr, disable=not show,
               leave=False) as bar:
         for conn, raw in messages:
@@ -496,8 +496,8 @@ def _decode(bag: pathlib.Path, pose_conns: List[Connection], event_conns: List[C
     return stamps, xyz, quaternions, events_raw, targets_raw, frame_id
 
 
-def _read_whole(bag: pathlib.Path, pose_topic: str, events_topic: Optional[str],
-                events_required: bool, progress: Optional[bool],
+def _read_whole(bag: pathlib.Path, pose_topic: str, events_topic: str | None,
+                events_required: bool, progress: bool | None,
                 target_topics: Sequence[str] = ()) -> _Messages:
     """Read a bag with rosbags' seeking reader (which refuses a cut-off file)."""
     reader = _open_reader(bag)
@@ -558,7 +558,7 @@ def _bag_files(bag: pathlib.Path) -> Tuple[List[pathlib.Path], Dict[str, Any]]:
     return [bag / str(name) for name in names], info
 
 
-def _topic_filter(*topics: Optional[str]) -> salvage.TopicFilter:
+def _topic_filter(*topics: str | None) -> salvage.TopicFilter:
     """Return a predicate for the topics :func:`_find_connections` could match."""
     wanted = [(_normalized(t), not t.startswith('/')) for t in topics if t is not None]
     return lambda topic: any(_normalized(topic) == name or (relative and topic.endswith(name))
@@ -566,7 +566,7 @@ def _topic_filter(*topics: Optional[str]) -> salvage.TopicFilter:
 
 
 def _recorded_counts(info: Dict[str, Any], topics: Sequence[str],
-                     n_read: Dict[str, int]) -> Optional[Dict[str, int]]:
+                     n_read: Dict[str, int]) -> Dict[str, int] | None:
     """Return metadata.yaml's message count of every topic read, or None when it has none."""
     try:
         counts = {str(item['topic_metadata']['name']): int(item['message_count'])
@@ -578,9 +578,9 @@ def _recorded_counts(info: Dict[str, Any], topics: Sequence[str],
     return {topic: counts[topic] for topic in topics}
 
 
-def _read_salvaged(bag: pathlib.Path, pose_topic: str, events_topic: Optional[str],
-                   events_required: bool, progress: Optional[bool],
-                   target_topics: Sequence[str] = ()) -> Optional[_Messages]:
+def _read_salvaged(bag: pathlib.Path, pose_topic: str, events_topic: str | None,
+                   events_required: bool, progress: bool | None,
+                   target_topics: Sequence[str] = ()) -> _Messages | None:
     """Read the complete messages of a cut-off bag; None when it is not cut off.
 
     Raises
@@ -641,7 +641,7 @@ def _read_salvaged(bag: pathlib.Path, pose_topic: str, events_topic: Optional[st
     origin = int(start) if start is not None else min(log_times)
     cut_ends = [part.cut_chunk_end_ns for part in parts if part.cut_chunk_end_ns is not None]
     if start is not None and duration is not None:
-        lost_until: Optional[float] = int(duration) * 1e-9
+        lost_until: float | None = int(duration) * 1e-9
         is_end = True
     else:
         lost_until = (max(cut_ends) - origin) * 1e-9 if cut_ends else None
@@ -656,9 +656,9 @@ def _read_salvaged(bag: pathlib.Path, pose_topic: str, events_topic: Optional[st
 
 
 def read_recording(path: PathLike, *, pose_topic: str = DEFAULT_POSE_TOPIC,
-                   events_topic: Optional[str] = DEFAULT_EVENTS_TOPIC,
+                   events_topic: str | None = DEFAULT_EVENTS_TOPIC,
                    events_required: bool = False,
-                   progress: Optional[bool] = None, strict: bool = True,
+                   progress: bool | None = None, strict: bool = True,
                    target_topics: Sequence[str] = ()) -> BagRecording:
     """Read the pose stream and the world events of one bag into arrays.
 
@@ -795,8 +795,8 @@ def write_recording(path: PathLike, times: ArrayLike, positions: ArrayLike,
                     pose_topic: str = DEFAULT_POSE_TOPIC,
                     events_topic: str = DEFAULT_EVENTS_TOPIC, frame_id: str = 'world',
                     compress: bool = False,
-                    custom_data: Optional[Dict[str, str]] = None,
-                    orientations: Optional[ArrayLike] = None,
+                    custom_data: Dict[str, str] | None = None,
+                    orientations: ArrayLike | None = None,
                     targets: Iterable[Sequence[Any]] = (),
                     target_topic: str = DEFAULT_TARGET_TOPIC) -> pathlib.Path:
     """Write a demonstration recording as a rosbag2 directory.

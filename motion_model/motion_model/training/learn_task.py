@@ -17,7 +17,7 @@ import os
 import pathlib
 import textwrap
 import time
-from typing import Any, Dict, List, Optional, Sequence, Tuple, Union
+from typing import Any, Dict, List, Sequence, Tuple, Union
 
 from motion_model.core.segmentation import Segment, segment_recording, TaskSpec
 from motion_model.core.segmentation.labels import Labels
@@ -38,7 +38,7 @@ __all__ = ['LearnedSegmentation', 'TaskScore', 'learn_segmentation', 'score_task
 PathLike = Union[str, 'os.PathLike[str]']
 
 
-def read_recording_for(spec: TaskSpec, path: PathLike, *, progress: Optional[bool] = None,
+def read_recording_for(spec: TaskSpec, path: PathLike, *, progress: bool | None = None,
                        strict: bool = True) -> Recording:
     """Read one recording with the task's topics (see :func:`~.pipeline.load_recordings`)."""
     recording, = load_recordings([path], pose_topic=spec.pose_topic,
@@ -70,7 +70,7 @@ class TaskScore:
     unlabelled: Tuple[BoundaryScore, ...]
     counts: Dict[str, Dict[str, Dict[str, int]]]
 
-    def summary(self, which: str, phase: Optional[str] = None) -> Dict[str, Any]:
+    def summary(self, which: str, phase: str | None = None) -> Dict[str, Any]:
         """Return :func:`summarise_errors` of ``'labelled'`` or ``'unlabelled'`` (a phase's)."""
         scores = getattr(self, which)
         return summarise_errors([s for s in scores if phase is None or s.phase == phase])
@@ -178,7 +178,7 @@ def _errors_text(summary: Dict[str, Any]) -> str:
             f'{summary["median_ms"]:.1f}, worst {summary["worst_ms"]:.1f} ms)')
 
 
-def _left_out(learned: LearnedTask, period: float, phase: Optional[str] = None
+def _left_out(learned: LearnedTask, period: float, phase: str | None = None
               ) -> Dict[str, Any]:
     errors = np.concatenate([np.abs(p.chosen.loo_errors) * period * 1e3
                              for name, p in learned.phases.items()
@@ -195,7 +195,7 @@ def _ranges(ranges: Dict[str, Tuple[float, float]]) -> Dict[str, List[float]]:
 
 
 def learned_block(learned: LearnedTask, score: TaskScore, labels: Labels, *, command: str,
-                  recording: str, labels_path: str, template: str, truth: Optional[str],
+                  recording: str, labels_path: str, template: str, truth: str | None,
                   period: float) -> Dict[str, Any]:
     """Return the ``learned`` block of the task file (see :data:`~.spec.LEARNED_KEYS`)."""
     phases: Dict[str, Any] = {}
@@ -275,9 +275,9 @@ def dump_task(data: Dict[str, Any], header: str = '') -> str:
 
 
 def learn_segmentation(recording: PathLike, labels: PathLike, template: PathLike,
-                       output: PathLike, *, truth: Optional[PathLike] = None,
+                       output: PathLike, *, truth: PathLike | None = None,
                        command: str = 'motion-model learn-segmentation',
-                       progress: Optional[bool] = None, strict: bool = True
+                       progress: bool | None = None, strict: bool = True
                        ) -> LearnedSegmentation:
     """
     Learn a template's end criteria from labels in a recording and write the task file.

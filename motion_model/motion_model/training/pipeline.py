@@ -25,7 +25,7 @@ import math
 import os
 import pathlib
 import time
-from typing import Any, Dict, List, Mapping, Optional, Sequence, Tuple, Union
+from typing import Any, Dict, List, Mapping, Sequence, Tuple, Union
 
 from motion_model.core import basis_derivative, ModelError, PhaseModel, TaskModel
 from motion_model.core.execution import demonstrated_final_velocity
@@ -97,8 +97,8 @@ class Recording:
     times: FloatArray
     positions: FloatArray
     events: Tuple[Tuple[Any, ...], ...] = ()
-    events_topic: Optional[str] = None
-    damage: Optional[bagio.BagDamage] = None
+    events_topic: str | None = None
+    damage: bagio.BagDamage | None = None
     targets: Tuple[Tuple[float, str, FloatArray], ...] = ()
 
 
@@ -157,7 +157,7 @@ class PhaseTraining:
     sources: List[DemonstrationSource] = field(default_factory=list)
     reasons: Dict[str, int] = field(default_factory=dict)
     n_invalid: int = 0
-    fit: Optional[RobustFit] = None
+    fit: RobustFit | None = None
     final_velocity: Dict[str, float] = field(default_factory=dict)
     final_velocity_std: Dict[str, float] = field(default_factory=dict)
 
@@ -337,10 +337,10 @@ def write_csv_recording(path: PathLike, times: ArrayLike, positions: ArrayLike,
 
 
 def load_recordings(paths: Sequence[PathLike], *, pose_topic: str = bagio.DEFAULT_POSE_TOPIC,
-                    events_topic: Optional[str] = bagio.DEFAULT_EVENTS_TOPIC,
+                    events_topic: str | None = bagio.DEFAULT_EVENTS_TOPIC,
                     events_required: bool = False,
-                    progress: Optional[bool] = None, strict: bool = True,
-                    target_topics: Optional[Mapping[str, str]] = None) -> List[Recording]:
+                    progress: bool | None = None, strict: bool = True,
+                    target_topics: Mapping[str, str] | None = None) -> List[Recording]:
     """Read recordings: ``*.csv`` files as CSV, everything else as rosbag2.
 
     Parameters
@@ -651,9 +651,9 @@ def _metadata(spec: TaskSpec, phases: Mapping[str, PhaseTraining],
     }
 
 
-def train_files(paths: Sequence[PathLike], task: Union[TaskSpec, PathLike], *,
-                pose_topic: Optional[str] = None, events_topic: Optional[str] = None,
-                progress: Optional[bool] = None, strict: bool = True,
+def train_files(paths: Sequence[PathLike], task: TaskSpec | PathLike, *,
+                pose_topic: str | None = None, events_topic: str | None = None,
+                progress: bool | None = None, strict: bool = True,
                 **options: Any) -> TrainingResult:
     """Read bags or CSV files and train (:func:`load_recordings` then :func:`train`).
 

@@ -24,7 +24,7 @@ import math
 import os
 import pathlib
 import re
-from typing import Any, Dict, List, NamedTuple, Optional, Sequence, Tuple, Union
+from typing import Any, Dict, List, NamedTuple, Sequence, Tuple, Union
 
 import matplotlib
 matplotlib.use('Agg')
@@ -85,10 +85,10 @@ class PhaseReport:
     statistics: PhaseStatistics
     coefficients: FloatArray
     residuals: FloatArray
-    significant_median_ratio: Optional[float]
-    significant_holds: Optional[bool]
+    significant_median_ratio: float | None
+    significant_holds: bool | None
     n_significant: int
-    band: Optional['BandCoverage'] = None
+    band: 'BandCoverage' | None = None
 
 
 class BandCoverage(NamedTuple):
@@ -215,7 +215,7 @@ def analyse_phase(phase: PhaseTraining, alpha: float = 0.05) -> PhaseReport:
     kept = list(phase.kept)
     conditions = model.training.conditions
     demos = [phase.demos[i] for i in kept]
-    trajectory_loo: Optional[LeaveOneOutResult] = None
+    trajectory_loo: LeaveOneOutResult | None = None
     if len(demos) > len(model.condition_names) + 1:
         trajectory_loo = leave_one_out_error(demos, conditions, template_of(model),
                                              n_samples=model.n_samples)
@@ -311,7 +311,7 @@ def _figure_demonstrations(report: PhaseReport, path: pathlib.Path, dpi: int) ->
     return _save(fig, path, dpi)
 
 
-def _best_coefficient(stats: PhaseStatistics, variable: str) -> Optional[CoefficientStatistics]:
+def _best_coefficient(stats: PhaseStatistics, variable: str) -> CoefficientStatistics | None:
     """Return the sine coefficient of ``variable`` the conditions explain best (largest R^2)."""
     rows = [c for c in stats.coefficients
             if c.variable == variable and not c.exact and c.index >= 2
@@ -510,7 +510,7 @@ def _figure_band(report: PhaseReport, path: pathlib.Path, dpi: int) -> pathlib.P
 
 
 # -- HTML ------------------------------------------------------------------------------------
-def _band_text(band: Optional[BandCoverage]) -> str:
+def _band_text(band: BandCoverage | None) -> str:
     if band is None:
         return 'Too few demonstrations for a band with residual degrees of freedom.'
     return (f'Each demonstration left out in turn, the model refitted on the others predicts it '
@@ -520,7 +520,7 @@ def _band_text(band: Optional[BandCoverage]) -> str:
             'points not counted).')
 
 
-def _fmt(value: Optional[float], spec: str = '.4g') -> str:
+def _fmt(value: float | None, spec: str = '.4g') -> str:
     if value is None or (isinstance(value, float) and math.isnan(value)):
         return '-'
     if math.isinf(value):
@@ -534,7 +534,7 @@ def _img(path: pathlib.Path, alt: str) -> str:
             f'<figcaption>{html.escape(path.name)}</figcaption></figure>')
 
 
-def _verdict(value: Optional[bool]) -> str:
+def _verdict(value: bool | None) -> str:
     if value is None:
         return '<span class="na">not testable</span>'
     return '<span class="ok">holds</span>' if value else '<span class="no">does not hold</span>'
@@ -597,7 +597,7 @@ def _coefficient_tables(report: PhaseReport) -> str:
     for c in stats.coefficients:
         detail_rows = []
         for k, term in enumerate(c.terms):
-            def cell(values: Optional[FloatArray], spec: str, k: int = k) -> str:
+            def cell(values: FloatArray | None, spec: str, k: int = k) -> str:
                 return '-' if values is None else _fmt(float(values[k]), spec)
             interval = ('-' if c.ci_low is None or c.ci_high is None
                         else f'[{c.ci_low[k]:.4g}, {c.ci_high[k]:.4g}]')
@@ -625,7 +625,7 @@ def _excluded_table(phase: PhaseTraining) -> str:
                   rows)
 
 
-def _harmonics_text(phase: PhaseTraining, constraint: Optional[Dict[str, Any]]) -> str:
+def _harmonics_text(phase: PhaseTraining, constraint: Dict[str, Any] | None) -> str:
     model = phase.model
     spec = phase.spec
     how = ('given in the task file' if not isinstance(spec.n_harmonics, str) else
@@ -667,7 +667,7 @@ def _slug(text: str) -> str:
 
 
 def write_report(result: TrainingResult, directory: PathLike, *, alpha: float = 0.05,
-                 dpi: int = 90, title: Optional[str] = None) -> ReportFiles:
+                 dpi: int = 90, title: str | None = None) -> ReportFiles:
     """Write the training report: ``report.html`` and the PNG files into ``directory``.
 
     Parameters

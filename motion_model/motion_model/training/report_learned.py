@@ -15,7 +15,7 @@ import html
 import math
 import os
 import pathlib
-from typing import Any, Dict, List, Optional, Sequence, Tuple
+from typing import Any, Dict, List, Sequence, Tuple
 
 import matplotlib
 matplotlib.use('Agg')
@@ -43,14 +43,14 @@ def _same_path(a: str, b: str) -> bool:
 
 
 def _recording(result: TrainingResult, source: str
-               ) -> Tuple[Optional[Recording], Sequence[Segment]]:
+               ) -> Tuple[Recording | None, Sequence[Segment]]:
     for recording, segments in zip(result.recordings, result.segments):
         if _same_path(recording.source, source):
             return recording, segments
     return None, ()
 
 
-def _errors(summary: Optional[Dict[str, Any]]) -> str:
+def _errors(summary: Dict[str, Any] | None) -> str:
     if not summary:
         return '-'
     if summary.get('median_ms') is None:
@@ -80,7 +80,7 @@ def _cycle(labelled: Sequence[Dict[str, Any]]) -> List[Dict[str, Any]]:
 
 
 def _found_end(segments: Sequence[Segment], phase: str, start_s: float,
-               end_s: float) -> Optional[float]:
+               end_s: float) -> float | None:
     best, overlap = None, 0.0
     for segment in segments:
         if segment.phase != phase:

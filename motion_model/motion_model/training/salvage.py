@@ -27,7 +27,7 @@ import pathlib
 import sqlite3
 import struct
 import tempfile
-from typing import Callable, Dict, List, NamedTuple, Optional
+from typing import Callable, Dict, List, NamedTuple
 
 import lz4.frame
 from mcap.data_stream import ReadDataStream
@@ -77,7 +77,7 @@ class Salvaged(NamedTuple):
     messages: List[tuple[int, int, bytes]]
     truncated: bool
     problem: str
-    cut_chunk_end_ns: Optional[int]
+    cut_chunk_end_ns: int | None
 
 
 def _connection(cid: int, topic: str, msgtype: str, encoding: str, definition: str,
@@ -204,7 +204,7 @@ def _salvage_mcap(path: pathlib.Path, keep: TopicFilter) -> Salvaged:
         # The record the file ends inside: a chunk keeps its complete messages.
         stream.seek(end_of_last_record)
         records = ReadDataStream(stream)
-        cut_end: Optional[int] = None
+        cut_end: int | None = None
         what = 'a record'
         try:
             opcode = records.read1()

@@ -28,7 +28,7 @@ from __future__ import annotations
 import copy
 from dataclasses import dataclass
 import math
-from typing import Any, List, Optional, Sequence, Tuple
+from typing import Any, List, Sequence, Tuple
 
 from motion_model.core.basis import basis, encode, resample
 from motion_model.core.errors import DemonstrationError, InputError, ModelError
@@ -189,7 +189,7 @@ def _outlier_message(cause: str, distance: float, score: float, threshold: float
 
 
 def _loo_residuals(design: FloatArray, targets: FloatArray,
-                   fit_rows: BoolArray) -> Optional[FloatArray]:
+                   fit_rows: BoolArray) -> FloatArray | None:
     """Residuals of every row against the OLS fit on ``fit_rows``: deleted ones for those rows.
 
     Returns None when a fit row has leverage 1 (its deleted residual is undefined).
@@ -222,7 +222,7 @@ def _log_scores(distances: FloatArray, reference: BoolArray) -> FloatArray:
 
 
 def screen_coefficients(coefficients: ArrayLike, conditions: ArrayLike, *,
-                        variable_names: Optional[Sequence[str]] = None,
+                        variable_names: Sequence[str] | None = None,
                         threshold: float = DEFAULT_THRESHOLD,
                         max_fraction: float = DEFAULT_MAX_FRACTION,
                         n_samples: int = 200) -> Screening:
@@ -403,7 +403,7 @@ def demonstration_coefficients(demos: Sequence[Tuple[ArrayLike, ArrayLike]], n_h
 
 
 def _localised(model: Any, demo: Tuple[ArrayLike, ArrayLike],
-               conditions: FloatArray) -> Optional[Tuple[float, float]]:
+               conditions: FloatArray) -> Tuple[float, float] | None:
     """Where a demonstration's deviation from the model is concentrated, if it is.
 
     Returns ``(tau, peak deviation [units])`` when more than half the squared deviation lies in

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 import os
 import pathlib
 import time
-from typing import Any, List, Optional, TYPE_CHECKING, Union
+from typing import Any, List, TYPE_CHECKING, Union
 
 from motion_model.core import ModelError
 from motion_model.core.segmentation import TaskSpec
@@ -68,7 +68,7 @@ class TrainedTask:
 
     result: TrainingResult
     model_path: pathlib.Path
-    report: Optional[ReportFiles]
+    report: ReportFiles | None
     report_s: float = 0.0
 
     def summary_lines(self) -> List[str]:
@@ -84,8 +84,8 @@ class TrainedTask:
         return lines
 
 
-def train_task(recordings: List[PathLike], task: Union[TaskSpec, PathLike], output: PathLike,
-               *, report: Optional[PathLike] = None, include_training: bool = True,
+def train_task(recordings: List[PathLike], task: TaskSpec | PathLike, output: PathLike,
+               *, report: PathLike | None = None, include_training: bool = True,
                ridge: Any = 'auto', **options: Any) -> TrainedTask:
     """
     Train a task from recordings; write the model file and, with `report`, the report.

@@ -35,7 +35,7 @@ import signal
 import subprocess
 import sys
 import time
-from typing import Any, Dict, List, Optional
+from typing import Any, Dict, List
 
 __all__ = ['TwoHosts', 'NetnsError', 'SENSING', 'ROBOT', 'ADDRESSES', 'DISCOVERY_SERVER',
            'REQUIRE_VARIABLE']
@@ -146,7 +146,7 @@ class TwoHosts:
         self.log_dir = pathlib.Path(log_dir)
         self.delay_s, self.loss, self.seed = delay_s, loss, seed
         self.stats_path = self.log_dir / f'{base}_link.json'
-        self._forwarder: Optional[subprocess.Popen[bytes]] = None
+        self._forwarder: subprocess.Popen[bytes] | None = None
         self._made: List[str] = []
 
     # -- set-up ----------------------------------------------------------------------------
@@ -228,7 +228,7 @@ class TwoHosts:
         return {'tx_bytes': stats['tx']['bytes'], 'tx_packets': stats['tx']['packets'],
                 'rx_bytes': stats['rx']['bytes'], 'rx_packets': stats['rx']['packets']}
 
-    def link_stats(self) -> Optional[Dict[str, Any]]:
+    def link_stats(self) -> Dict[str, Any] | None:
         """Return what the netem link did (after :meth:`close`); None for the veth pair."""
         if self.link != 'netem' or not self.stats_path.exists():
             return None

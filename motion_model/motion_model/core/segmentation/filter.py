@@ -37,7 +37,7 @@ re-alignment), and the filter restarts from the new samples.
 from __future__ import annotations
 
 import math
-from typing import List, NamedTuple, Optional, Tuple
+from typing import List, NamedTuple, Tuple
 
 from motion_model.core.segmentation.errors import SampleError
 from motion_model.core.segmentation.spec import FilterSpec
@@ -89,8 +89,8 @@ class KinematicEstimate(NamedTuple):
     acceleration: FloatArray
     ready: bool
     rejected: bool
-    centre_time: Optional[float] = None
-    centre_velocity: Optional[FloatArray] = None
+    centre_time: float | None = None
+    centre_velocity: FloatArray | None = None
 
 
 def check_position(position: ArrayLike, name: str = 'position') -> FloatArray:
@@ -124,14 +124,14 @@ class CausalDifferentiator:
         self.centre = centre
         self._times: List[float] = []
         self._positions: List[FloatArray] = []
-        self._coefficients: Optional[FloatArray] = None   # (order + 1, 3), scaled time
+        self._coefficients: FloatArray | None = None   # (order + 1, 3), scaled time
         self._reference_time = 0.0
-        self._centre: Tuple[Optional[float], Optional[FloatArray]] = (None, None)
+        self._centre: Tuple[float | None, FloatArray | None] = (None, None)
         self._fit_ready = False
         self._rejected = 0
         # The last window's scaled times, its order and (once they repeat) its operator.
-        self._cache: Tuple[List[float], int, Optional[FloatArray]] = ([], -1, None)
-        self._last_time: Optional[float] = None
+        self._cache: Tuple[List[float], int, FloatArray | None] = ([], -1, None)
+        self._last_time: float | None = None
 
     def reset(self) -> None:
         """Forget every sample."""

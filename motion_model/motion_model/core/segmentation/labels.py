@@ -30,7 +30,7 @@ from dataclasses import dataclass
 import io
 import math
 import os
-from typing import Any, Dict, List, Optional, Sequence, Tuple, Union
+from typing import Any, Dict, List, Sequence, Tuple
 
 from motion_model.core.segmentation.errors import SegmentationError
 import numpy as np
@@ -72,7 +72,7 @@ class LabelledSegment:
     phase: str
     start_s: float
     end_s: float
-    cycle: Optional[int] = None
+    cycle: int | None = None
     row: str = ''
 
     def to_dict(self) -> Dict[str, Any]:
@@ -101,13 +101,13 @@ class Labels:
     """
 
     segments: Tuple[LabelledSegment, ...]
-    task: Optional[str] = None
+    task: str | None = None
     source: str = '<memory>'
 
     # -- reading and writing ----------------------------------------------------------------
     @classmethod
-    def load(cls, path: Union[str, os.PathLike], phases: Sequence[str],
-             task: Optional[str] = None) -> Labels:
+    def load(cls, path: str | os.PathLike, phases: Sequence[str],
+             task: str | None = None) -> Labels:
         """
         Read a labels file (``.csv``: CSV, anything else: YAML) and check it against a task.
 
@@ -137,7 +137,7 @@ class Labels:
         return cls.from_yaml(text, phases, task=task, source=source)
 
     @classmethod
-    def from_yaml(cls, text: str, phases: Sequence[str], task: Optional[str] = None,
+    def from_yaml(cls, text: str, phases: Sequence[str], task: str | None = None,
                   source: str = '<string>') -> Labels:
         """Parse and check the YAML form; see :meth:`load`."""
         try:
@@ -175,7 +175,7 @@ class Labels:
         return cls._checked(segments, phases, named, task, source)
 
     @classmethod
-    def from_csv(cls, text: str, phases: Sequence[str], task: Optional[str] = None,
+    def from_csv(cls, text: str, phases: Sequence[str], task: str | None = None,
                  source: str = '<string>') -> Labels:
         """Parse and check the CSV form; see :meth:`load`."""
         lines = [(number, line) for number, line in enumerate(text.splitlines(), start=1)
@@ -216,11 +216,11 @@ class Labels:
 
     @classmethod
     def _checked(cls, segments: List[LabelledSegment], phases: Sequence[str],
-                 named: Optional[str], task: Optional[str], source: str) -> Labels:
+                 named: str | None, task: str | None, source: str) -> Labels:
         if named is not None and task is not None and named != task:
             raise LabelsError(f'labels {source!r}: task: the file labels {named!r}, the task '
                               f'is {task!r}')
-        previous: Optional[LabelledSegment] = None
+        previous: LabelledSegment | None = None
         for segment in segments:
             where = f'labels {source!r}: {segment.row}'
             if segment.phase not in phases:

@@ -36,7 +36,7 @@ import copy
 from dataclasses import dataclass, field
 import math
 import time
-from typing import Any, Dict, List, Mapping, Optional, Sequence, Tuple
+from typing import Any, Dict, List, Mapping, Sequence, Tuple
 
 from motion_model.core.segmentation.errors import SampleError, TaskSpecError
 from motion_model.core.segmentation.filter import CausalDifferentiator
@@ -207,7 +207,7 @@ class Instance:
     start: int
     end: int
     horizon: int
-    cycle: Optional[int] = None
+    cycle: int | None = None
 
 
 def instances_from_labels(labels: Labels, times: ArrayLike) -> List[Instance]:
@@ -697,7 +697,7 @@ class _Search:
                loo_errors: IntArray) -> CandidateResult:
         rounded = {name: _round(value, *ranges.get(name, (value, value)))
                    for name, value in point.items()}
-        numbers: Dict[str, Optional[float]] = {
+        numbers: Dict[str, float | None] = {
             name: value for name, value in rounded.items() if name != 'min_duration_s'}
         raw = self.candidate.raw(self.names, numbers)
         criterion = build_criterion(self.candidate, self.names, numbers, self.phase.name,
@@ -852,7 +852,7 @@ class BoundaryScore:
     valid: bool
     start_ms: float
     end_ms: float
-    cycle: Optional[int] = None
+    cycle: int | None = None
 
     @property
     def missed(self) -> bool:

@@ -21,7 +21,7 @@ from __future__ import annotations
 from collections import deque
 from dataclasses import dataclass
 import math
-from typing import (Any, Deque, Dict, Iterable, List, Mapping, NamedTuple, Optional, Sequence,
+from typing import (Any, Deque, Dict, Iterable, List, Mapping, NamedTuple, Sequence,
                     Tuple, Union)
 
 from motion_model.core.segmentation.errors import SampleError, TaskSpecError
@@ -166,7 +166,7 @@ class _Hold:
 
     def __init__(self) -> None:
         self.peak = 0.0
-        self.start: Optional[_Sample] = None
+        self.start: _Sample | None = None
         self.last_time = -math.inf       # the newest window middle already looked at
 
 
@@ -179,14 +179,14 @@ class _TargetLog:
     segment are read from this log at its own samples, not from the latest values.
     """
 
-    def __init__(self, initial: Mapping[str, Optional[FloatArray]]) -> None:
-        self.base: Dict[str, Optional[FloatArray]] = dict(initial)
-        self.changes: List[Tuple[int, str, Optional[FloatArray]]] = []
+    def __init__(self, initial: Mapping[str, FloatArray | None]) -> None:
+        self.base: Dict[str, FloatArray | None] = dict(initial)
+        self.changes: List[Tuple[int, str, FloatArray | None]] = []
 
-    def record(self, from_sample: int, name: str, value: Optional[FloatArray]) -> None:
+    def record(self, from_sample: int, name: str, value: FloatArray | None) -> None:
         self.changes.append((from_sample, name, value))
 
-    def value_at(self, name: str, sample: int) -> Optional[FloatArray]:
+    def value_at(self, name: str, sample: int) -> FloatArray | None:
         value = self.base.get(name)
         for from_sample, changed, new in self.changes:
             if from_sample > sample:
@@ -218,7 +218,7 @@ class _TargetLog:
         del self.changes[:keep]
 
 
-def _same_point(a: Optional[FloatArray], b: Optional[FloatArray]) -> bool:
+def _same_point(a: FloatArray | None, b: FloatArray | None) -> bool:
     if a is None or b is None:
         return a is None and b is None
     return bool(np.array_equal(a, b, equal_nan=True))
@@ -258,8 +258,8 @@ class PhaseStateMachine:
 
     """
 
-    def __init__(self, spec: TaskSpec, synchronise: Optional[bool] = None,
-                 start_phase: Optional[str] = None) -> None:
+    def __init__(self, spec: TaskSpec, synchronise: bool | None = None,
+                 start_phase: str | None = None) -> None:
         if synchronise is None:
             synchronise = spec.cyclic
         if synchronise and not spec.cyclic:
@@ -275,7 +275,7 @@ class PhaseStateMachine:
         self.reset()
 
     # -- lifecycle --------------------------------------------------------------------------
-    def reset(self, phase: Optional[str] = None) -> None:
+    def reset(self, phase: str | None = None) -> None:
         """
         Forget every sample, target and duration.
 
@@ -292,13 +292,13 @@ class PhaseStateMachine:
         self._segment_index = 0
         self._samples: List[_Sample] = []
         self._start_time = math.nan
-        self._duration: Optional[float] = None
+        self._duration: float | None = None
         self._armed: Dict[int, bool] = {}
         self._holds: Dict[int, _Hold] = {}
         self._phase_events: frozenset = frozenset()   # events seen in the running phase
-        self._estimate: Optional[KinematicEstimate] = None
+        self._estimate: KinematicEstimate | None = None
         self._counts: Dict[str, Dict[str, int]] = {p.name: {} for p in self.spec.phases}
-        self._targets: Dict[str, Optional[FloatArray]] = {}
+        self._targets: Dict[str, FloatArray | None] = {}
         for name, point in self.spec.targets.items():
             self._targets[name] = None if point is None else np.array(point, dtype=float)
         for phase_spec in self.spec.phases:
@@ -317,7 +317,7 @@ class PhaseStateMachine:
             self._pending_start = not self._synchronise
 
     # -- runtime inputs ---------------------------------------------------------------------
-    def set_target(self, name: str, point: Union[ArrayLike, Mapping[str, float]]) -> None:
+    def set_target(self, name: str, point: ArrayLike | Mapping[str, float]) -> None:
         """
         Set a runtime target, from the next sample fed on.
 
@@ -350,7 +350,7 @@ class PhaseStateMachine:
             self._targets[target_name] = None
             self._target_log.record(self._sample_count, target_name, None)
 
-    def target(self, name: str) -> Optional[FloatArray]:
+    def target(self, name: str) -> FloatArray | None:
         """Return the current point ``[x, y, z]`` (NaN where unknown) of a target, or None."""
         names = self._resolve_target(name)
         point = self._targets.get(names[0])
@@ -379,7 +379,7 @@ class PhaseStateMachine:
         return self._state
 
     @property
-    def phase(self) -> Optional[str]:
+    def phase(self) -> str | None:
         """Return the running phase's name; None while synchronising or when finished."""
         return self.spec.phases[self._phase_index].name if self._state == RUNNING else None
 
@@ -389,19 +389,19 @@ class PhaseStateMachine:
         return self._segment_index
 
     @property
-    def elapsed(self) -> Optional[float]:
+    def elapsed(self) -> float | None:
         """Return the time since the running phase started [s] (None before it started)."""
         if self._state != RUNNING or not self._samples or math.isnan(self._start_time):
             return None
         return self._samples[-1].time - self._start_time
 
     @property
-    def duration(self) -> Optional[float]:
+    def duration(self) -> float | None:
         """Return the running phase's duration [s], if one was set."""
         return self._duration
 
     @property
-    def tau(self) -> Optional[float]:
+    def tau(self) -> float | None:
         """Return elapsed / duration of the running phase (None without a duration)."""
         elapsed = self.elapsed
         if elapsed is None or self._duration is None:
@@ -409,7 +409,7 @@ class PhaseStateMachine:
         return elapsed / self._duration
 
     @property
-    def estimate(self) -> Optional[KinematicEstimate]:
+    def estimate(self) -> KinematicEstimate | None:
         """Return the filter's estimate at the last sample (None before the first)."""
         return self._estimate
 
@@ -581,7 +581,7 @@ class PhaseStateMachine:
         self._segment_index += 1
 
     def _conditions(self, phase: PhaseSpec, first: _Sample,
-                    last: Optional[_Sample]) -> FloatArray:
+                    last: _Sample | None) -> FloatArray:
         values = np.full(len(phase.conditions), math.nan)
         for i, name in enumerate(phase.conditions):
             prefix, _, component = name.rpartition('.')
@@ -599,7 +599,7 @@ class PhaseStateMachine:
         return values
 
     def _fired(self, phase: PhaseSpec, sample: _Sample, elapsed: float, events: frozenset,
-               synchronising: bool) -> Optional[Tuple[Criterion, _Sample]]:
+               synchronising: bool) -> Tuple[Criterion, _Sample] | None:
         """Return the first end criterion of ``phase`` that fires on ``sample``, or None.
 
         With it, the sample the phase ends on: ``sample``, or the first of a completed hold.
@@ -654,8 +654,8 @@ class PhaseStateMachine:
                     return criterion, sample
         return None
 
-    def _speed_hold(self, number: int, criterion: Union[SpeedAbove, SpeedBelow],
-                    phase: PhaseSpec, sample: _Sample, elapsed: float) -> Optional[_Sample]:
+    def _speed_hold(self, number: int, criterion: SpeedAbove | SpeedBelow,
+                    phase: PhaseSpec, sample: _Sample, elapsed: float) -> _Sample | None:
         """Advance a speed criterion to the newest window middle.
 
         Returns its hold's first sample once the hold is complete, else None.
@@ -691,7 +691,7 @@ class PhaseStateMachine:
             return hold.start
         return None
 
-    def _buffered(self, t: float) -> Optional[_Sample]:
+    def _buffered(self, t: float) -> _Sample | None:
         """Return the kept sample (of the phase, or of the synchronisation) at time ``t``."""
         for kept in reversed(self._samples):
             if kept.time <= t + _TIME_EPS:
@@ -706,7 +706,7 @@ def _boundary_position(sample: _Sample) -> FloatArray:
 
 def segment_recording(spec: TaskSpec, times: ArrayLike, positions: ArrayLike,
                       events: Sequence[Sequence[Any]] = (),
-                      synchronise: Optional[bool] = None,
+                      synchronise: bool | None = None,
                       targets: Sequence[Sequence[Any]] = ()) -> List[Segment]:
     """
     Segment a whole recording with the same state machine the nodes run.

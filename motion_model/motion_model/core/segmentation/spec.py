@@ -44,8 +44,7 @@ import copy
 from dataclasses import dataclass, field
 import math
 import os
-from typing import (Any, Callable, ClassVar, Dict, List, Mapping, Optional, Sequence, Tuple,
-                    Union)
+from typing import (Any, Callable, ClassVar, Dict, List, Mapping, Sequence, Tuple)
 
 from motion_model.core.constraints import FREE_DURATION
 from motion_model.core.errors import InputError
@@ -102,7 +101,7 @@ class FilterSpec:
     method: str = 'local_polynomial'
     order: int = 2
     window_s: float = 0.05
-    outlier_gate_m: Optional[float] = 0.01
+    outlier_gate_m: float | None = 0.01
     max_rejected: int = 5
     max_acceleration: float = 100.0
 
@@ -140,7 +139,7 @@ class AccelerationBelow(Criterion):
     kind: ClassVar[str] = 'acceleration_below'
     component: str
     threshold: float
-    min_velocity: Optional[float] = None
+    min_velocity: float | None = None
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -164,7 +163,7 @@ class PositionReached(Criterion):
 
     kind: ClassVar[str] = 'position_reached'
     target: str
-    point: Optional[Point]
+    point: Point | None
     radius: float
     components: Tuple[str, ...]
 
@@ -258,8 +257,8 @@ class SpeedBelow(Criterion):
     """
 
     kind: ClassVar[str] = 'speed_below'
-    threshold: Optional[float] = None
-    peak_fraction: Optional[float] = None
+    threshold: float | None = None
+    peak_fraction: float | None = None
     min_peak: float = 0.0
     hold_s: float = 0.0
     components: Tuple[str, ...] = ()
@@ -330,12 +329,12 @@ class PhaseSpec:
     name: str
     variables: Tuple[str, ...]
     conditions: Tuple[str, ...]
-    n_harmonics: Union[int, str]
+    n_harmonics: int | str
     duration: str
     end: Tuple[Criterion, ...]
     min_duration_s: float = 0.0
     reconstruction_tolerance_m: float = 0.001
-    final_velocity: Dict[str, Union[float, str]] = field(default_factory=dict, hash=False)
+    final_velocity: Dict[str, float | str] = field(default_factory=dict, hash=False)
     free_conditions: Tuple[str, ...] = ()
     invalid_if_moved: Tuple[str, ...] = ()
 
@@ -392,10 +391,10 @@ class TaskSpec:
     events_topic: str = 'events'
     target_topics: Dict[str, str] = field(default_factory=dict, hash=False)
     filter_spec: FilterSpec = FilterSpec()
-    targets: Dict[str, Optional[Point]] = field(default_factory=dict, hash=False)
-    learned: Optional[Dict[str, Any]] = field(default=None, hash=False)
+    targets: Dict[str, Point | None] = field(default_factory=dict, hash=False)
+    learned: Dict[str, Any] | None = field(default=None, hash=False)
     source: str = '<memory>'
-    retarget: Optional[Retarget] = None
+    retarget: Retarget | None = None
 
     @property
     def phase_names(self) -> Tuple[str, ...]:
@@ -416,7 +415,7 @@ class TaskSpec:
 
     # -- reading and writing ----------------------------------------------------------------
     @classmethod
-    def load(cls, path: Union[str, os.PathLike]) -> TaskSpec:
+    def load(cls, path: str | os.PathLike) -> TaskSpec:
         """
         Read and check a task file.
 
@@ -530,8 +529,8 @@ class Key:
     required: bool = False
     default: Any = NO_DEFAULT
     choices: Tuple[str, ...] = ()
-    minimum: Optional[float] = None
-    maximum: Optional[float] = None
+    minimum: float | None = None
+    maximum: float | None = None
     strict: bool = False
     unit: str = ''
     nullable: bool = False
@@ -838,8 +837,8 @@ def _string(value: Any, where: _Where) -> str:
     return value
 
 
-def _number(value: Any, where: _Where, unit: str, minimum: Optional[float] = None,
-            strict: bool = False, maximum: Optional[float] = None) -> float:
+def _number(value: Any, where: _Where, unit: str, minimum: float | None = None,
+            strict: bool = False, maximum: float | None = None) -> float:
     """Check a finite real (not a bool), optionally >= or > ``minimum`` and <= ``maximum``."""
     if isinstance(value, bool) or not isinstance(value, (int, float)) \
             or not math.isfinite(value):
@@ -904,7 +903,7 @@ def _parse_filter(value: Any, where: _Where) -> FilterSpec:
 
 
 def _parse_criterion(value: Any, where: _Where, phase_name: str, variables: Tuple[str, ...],
-                     targets: Mapping[str, Optional[Point]]) -> Criterion:
+                     targets: Mapping[str, Point | None]) -> Criterion:
     if not isinstance(value, dict) or 'criterion' not in value:
         raise where.error("expected a mapping with a 'criterion' key "
                           f'({", ".join(CRITERIA)}), got {value!r}')
@@ -973,13 +972,13 @@ def _parse_criterion(value: Any, where: _Where, phase_name: str, variables: Tupl
 
 #: Reads a template's ``learn`` slot: (value, where, phase name, variables, targets, the
 #: number of criteria before it) -> the slot (see :mod:`.template`).
-SlotParser = Callable[[Any, '_Where', str, Tuple[str, ...], Mapping[str, Optional[Point]], int],
+SlotParser = Callable[[Any, '_Where', str, Tuple[str, ...], Mapping[str, Point | None], int],
                       Any]
 
 
-def _parse_phase(value: Any, where: _Where, targets: Mapping[str, Optional[Point]],
-                 slot_parser: Optional[SlotParser] = None,
-                 slots: Optional[List[Any]] = None) -> PhaseSpec:
+def _parse_phase(value: Any, where: _Where, targets: Mapping[str, Point | None],
+                 slot_parser: SlotParser | None = None,
+                 slots: List[Any] | None = None) -> PhaseSpec:
     if isinstance(value, dict) and isinstance(value.get('name'), str):
         where = _Where(*where.parts[:-1], f'phase {value["name"]!r}')
     data = _mapping(value, where, *_names(PHASE_KEYS))
@@ -989,12 +988,12 @@ def _parse_phase(value: Any, where: _Where, targets: Mapping[str, Optional[Point
     for i, condition in enumerate(conditions):
         _check_condition(condition, where / f'conditions[{i}]', variables, targets)
     raw_n = data['n_harmonics']
-    n_harmonics: Union[int, str] = (raw_n if raw_n == 'auto'
-                                    else _integer(raw_n, where / 'n_harmonics', 1))
+    n_harmonics: int | str = (raw_n if raw_n == 'auto'
+                              else _integer(raw_n, where / 'n_harmonics', 1))
     tolerance = _scalar(PHASE_KEYS, 'reconstruction_tolerance_m', data, where)
     duration = _scalar(PHASE_KEYS, 'duration', data, where)
     min_duration = _scalar(PHASE_KEYS, 'min_duration_s', data, where)
-    final_velocity: Dict[str, Union[float, str]] = {}
+    final_velocity: Dict[str, float | str] = {}
     free: Tuple[str, ...] = ()
     if 'constraints' in data:
         cwhere = where / 'constraints'
@@ -1070,7 +1069,7 @@ def _parse_phase(value: Any, where: _Where, targets: Mapping[str, Optional[Point
 
 
 def _check_condition(name: str, where: _Where, variables: Tuple[str, ...],
-                     targets: Mapping[str, Optional[Point]]) -> None:
+                     targets: Mapping[str, Point | None]) -> None:
     """Check a condition name: ``start.<v>`` / ``end.<v>`` of a variable or ``<target>.<c>``."""
     prefix, dot, component = name.rpartition('.')
     if not dot:
@@ -1114,8 +1113,8 @@ def _parse_learned(value: Any, where: _Where, phases: Sequence[str]) -> Dict[str
     return copy.deepcopy(dict(data))
 
 
-def _parse_task(data: Any, source: str, slot_parser: Optional[SlotParser] = None,
-                slots: Optional[List[Any]] = None) -> TaskSpec:
+def _parse_task(data: Any, source: str, slot_parser: SlotParser | None = None,
+                slots: List[Any] | None = None) -> TaskSpec:
     where = _Where(f'{"task file" if slot_parser is None else "template"} {source!r}')
     top = _mapping(data, where, *_names(TASK_KEYS))
     version = top['format_version']
@@ -1139,7 +1138,7 @@ def _parse_task(data: Any, source: str, slot_parser: Optional[SlotParser] = None
     raw_targets = top.get('targets', _key(TASK_KEYS, 'targets').default) or {}
     if not isinstance(raw_targets, dict):
         raise (where / 'targets').error(f'expected a mapping, got {raw_targets!r}')
-    targets: Dict[str, Optional[Point]] = {}
+    targets: Dict[str, Point | None] = {}
     for target_name, value in raw_targets.items():
         twhere = where / 'targets' / str(target_name)
         _string(target_name, twhere)

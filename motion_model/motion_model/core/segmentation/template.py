@@ -28,7 +28,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 import itertools
 import os
-from typing import Any, Dict, List, Mapping, Optional, Sequence, Tuple, Union
+from typing import Any, Dict, List, Mapping, Sequence, Tuple
 
 from motion_model.core.segmentation.errors import TaskSpecError
 from motion_model.core.segmentation.spec import (_choice, _components, _mapping, _number,
@@ -169,7 +169,7 @@ class Candidate:
         return [dict(zip(names, values))
                 for values in itertools.product(*(choices[n] for n in names))]
 
-    def raw(self, names: Mapping[str, str], numbers: Mapping[str, Optional[float]]
+    def raw(self, names: Mapping[str, str], numbers: Mapping[str, float | None]
             ) -> Dict[str, Any]:
         """Return the criterion in task-file form, with these names and numbers filled in.
 
@@ -210,7 +210,7 @@ class LearnSlot:
     phase: str
     position: int
     candidates: Tuple[Candidate, ...]
-    min_duration_s: Union[None, float, Tuple[float, float]] = None
+    min_duration_s: None | float | Tuple[float, float] = None
     min_duration_steps: int = 0
 
 
@@ -238,7 +238,7 @@ class TaskTemplate:
     source: str
 
     @classmethod
-    def load(cls, path: Union[str, os.PathLike]) -> TaskTemplate:
+    def load(cls, path: str | os.PathLike) -> TaskTemplate:
         """
         Read and check a template.
 
@@ -286,7 +286,7 @@ def _schema_default(kind: str, name: str) -> Any:
 
 
 def _parse_slot(value: Any, where: _Where, phase: str, variables: Tuple[str, ...],
-                targets: Mapping[str, Optional[Point]], position: int) -> LearnSlot:
+                targets: Mapping[str, Point | None], position: int) -> LearnSlot:
     """Check a ``learn`` slot (the hook :func:`.spec._parse_task` calls)."""
     if isinstance(value, list):
         value = {'candidates': value}
@@ -298,7 +298,7 @@ def _parse_slot(value: Any, where: _Where, phase: str, variables: Tuple[str, ...
             f'got {raw!r}')
     candidates = tuple(_parse_candidate(item, where / f'candidates[{i}]', phase, variables,
                                         targets) for i, item in enumerate(raw))
-    min_duration: Union[None, float, Tuple[float, float]] = None
+    min_duration: None | float | Tuple[float, float] = None
     if 'min_duration_s' in data:
         min_duration = _number_or_range(data['min_duration_s'], where / 'min_duration_s', 's',
                                         minimum=0.0, nullable=False)
@@ -308,8 +308,8 @@ def _parse_slot(value: Any, where: _Where, phase: str, variables: Tuple[str, ...
                                              if k.name == 'min_duration_s'))
 
 
-def _number_or_range(value: Any, where: _Where, unit: str, minimum: Optional[float] = None,
-                     strict: bool = False, maximum: Optional[float] = None,
+def _number_or_range(value: Any, where: _Where, unit: str, minimum: float | None = None,
+                     strict: bool = False, maximum: float | None = None,
                      nullable: bool = False) -> Any:
     """Read a number (kept), ``null`` (kept, where allowed) or ``[low, high]`` (searched)."""
     if value is None:
@@ -328,7 +328,7 @@ def _number_or_range(value: Any, where: _Where, unit: str, minimum: Optional[flo
 
 
 def _parse_candidate(value: Any, where: _Where, phase: str, variables: Tuple[str, ...],
-                     targets: Mapping[str, Optional[Point]]) -> Candidate:
+                     targets: Mapping[str, Point | None]) -> Candidate:
     if isinstance(value, str):
         value = {'criterion': value}
     if not isinstance(value, dict) or 'criterion' not in value:
@@ -411,8 +411,8 @@ def _parse_candidate(value: Any, where: _Where, phase: str, variables: Tuple[str
 
 
 def build_criterion(candidate: Candidate, names: Mapping[str, str],
-                    numbers: Mapping[str, Optional[float]], phase: str,
-                    variables: Tuple[str, ...], targets: Mapping[str, Optional[Point]],
+                    numbers: Mapping[str, float | None], phase: str,
+                    variables: Tuple[str, ...], targets: Mapping[str, Point | None],
                     source: str = '<learned>') -> Criterion:
     """Return the criterion a candidate makes with these values, checked as a task file's."""
     return _parse_criterion(candidate.raw(names, numbers), _Where(source, f'phase {phase!r}'),

@@ -10,7 +10,7 @@ acceleration bounds (:func:`hand_beyond_limits`).
 from __future__ import annotations
 
 import math
-from typing import Any, Optional, Sequence, Tuple
+from typing import Any, Sequence, Tuple
 
 from motion_model import robot
 from motion_model.nodes._common import joint_trajectory_arrays
@@ -118,7 +118,7 @@ def hand_beyond_limits(msg: Any, max_velocity: float, max_acceleration: float
 
 
 def interpolated_peaks(msg: Any, kinematics: Any, step_s: float = 0.002
-                       ) -> Optional[Tuple[float, float]]:
+                       ) -> Tuple[float, float] | None:
     """Return the peaks of a JointTrajectory as a controller interpolates it between its points.
 
     The points through :class:`motion_model.robot.JointTrajectoryFollower` (quintic splines

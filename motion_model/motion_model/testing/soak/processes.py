@@ -12,7 +12,7 @@ from __future__ import annotations
 import pathlib
 import re
 import signal
-from typing import Any, Callable, Dict, List, Optional, Tuple
+from typing import Any, Callable, Dict, List, Tuple
 
 from motion_model.demo import loop_config
 from motion_model.demo.processes import executable, NodeProcess
@@ -65,10 +65,10 @@ class SoakNodes:
         self.started_at: Dict[Tuple[str, int], float] = {}
         self.expected_exit: set = set()     # instances stopped on purpose
         self.crashes: List[Dict[str, Any]] = []
-        self.paused: Optional[NodeProcess] = None     # an instance while SIGSTOPped
+        self.paused: NodeProcess | None = None     # an instance while SIGSTOPped
         self.rss: Dict[Tuple[str, int], Dict[str, Any]] = {}
-        self.rss_series: Dict[str, List[Tuple[float, Optional[int]]]] = {}
-        self.exit_codes: Dict[str, Optional[int]] = {}
+        self.rss_series: Dict[str, List[Tuple[float, int | None]]] = {}
+        self.exit_codes: Dict[str, int | None] = {}
         self._next_rss = 0.0
 
     # -- starting and stopping ---------------------------------------------------------------

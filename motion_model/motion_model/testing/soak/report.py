@@ -8,7 +8,7 @@ ROS-free. :func:`fault_summary` counts the faults by kind and how the loop resum
 from __future__ import annotations
 
 import statistics
-from typing import Any, Dict, List, Optional, Sequence, Tuple
+from typing import Any, Dict, List, Sequence, Tuple
 
 from motion_model.testing.soak.schedule import Fault, FAULT_KINDS
 
@@ -75,12 +75,12 @@ def _resumed(fault: Fault) -> bool:
     return all(wait is not None and wait <= RESUME_DEADLINE_S for wait in waits)
 
 
-def drop_rate(drops: int, tosses: int) -> Optional[float]:
+def drop_rate(drops: int, tosses: int) -> float | None:
     """Return the share of `tosses` dropped (None without a toss)."""
     return drops / tosses if tosses > 0 else None
 
 
-def rss_growth(start: Optional[int], end: Optional[int]) -> Optional[float]:
+def rss_growth(start: int | None, end: int | None) -> float | None:
     """Return the relative growth from `start` to `end` (None when either is unknown)."""
     if not start or end is None:
         return None

@@ -29,7 +29,7 @@ import pathlib
 import signal
 import sys
 import time
-from typing import Any, Callable, Dict, List, Optional, TYPE_CHECKING
+from typing import Any, Callable, Dict, List, TYPE_CHECKING
 
 from motion_model.core.segmentation import TaskSpec
 from motion_model.demo import loop_config
@@ -76,8 +76,8 @@ class Soak:
             self, self.rng, model_path, corrupt_copies(model_path, out, args.seed), home[[0, 2]],
             (max(0.0, 2.0 * float(links.max()) - float(links.sum())), float(links.sum())))
         self.stalls: List[Dict[str, Any]] = []
-        self._watcher: Optional[Watcher] = None
-        self._goals: Optional[Goals] = None
+        self._watcher: Watcher | None = None
+        self._goals: Goals | None = None
 
     def clock(self) -> float:
         """Return the seconds since the run started."""

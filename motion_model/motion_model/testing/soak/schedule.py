@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from typing import List, Optional, Sequence
+from typing import List, Sequence
 
 import numpy as np
 
@@ -39,9 +39,9 @@ class Fault:
     injected: bool = False          # False: it could not be injected (e.g. no goal to cancel)
     expected: bool = True           # the system answered as it must (e.g. corrupt refused)
     detail: str = ''
-    resume_catch_s: Optional[float] = None      # fault end -> catch of a ball tossed after it
-    resume_cycle_s: Optional[float] = None      # fault end -> next end of a cycle
-    resume_tracker_s: Optional[float] = None    # tracker_replug: plugged in -> next pose
+    resume_catch_s: float | None = None      # fault end -> catch of a ball tossed after it
+    resume_cycle_s: float | None = None      # fault end -> next end of a cycle
+    resume_tracker_s: float | None = None    # tracker_replug: plugged in -> next pose
 
 
 def schedule(rng: np.random.Generator, duration_s: float, warmup_s: float, tail_s: float,
@@ -72,14 +72,14 @@ def schedule(rng: np.random.Generator, duration_s: float, warmup_s: float, tail_
             for i, kind in enumerate(names)]
 
 
-def first_after(times: Sequence[float], t: float) -> Optional[float]:
+def first_after(times: Sequence[float], t: float) -> float | None:
     """Return the time from `t` to the first of the sorted `times` after it (None: none)."""
     i = int(np.searchsorted(np.asarray(times, dtype=float), t, side='right'))
     return None if i >= len(times) else float(times[i]) - t
 
 
 def first_fresh_catch(tosses: Sequence[float], catches: Sequence[float], t: float
-                      ) -> Optional[float]:
+                      ) -> float | None:
     """Return the time from `t` to the first catch of a ball tossed after `t` (None: none).
 
     A ball already flying at `t` does not count: its catch shows nothing of what the loop does
