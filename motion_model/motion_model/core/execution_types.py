@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 import math
-from typing import Any, Callable, NamedTuple, Sequence, Tuple, Union
+from typing import Any, Callable, NamedTuple, Sequence, Tuple
 
 import numpy as np
 from numpy.typing import NDArray
@@ -295,7 +295,7 @@ class FinishedNotice(NamedTuple):
     refusals: Tuple[str, ...] = ()
 
 
-Notice = Union[PhaseNotice, PlanNotice, RefusedNotice, TargetNotice, FinishedNotice]
+Notice = PhaseNotice | PlanNotice | RefusedNotice | TargetNotice | FinishedNotice
 
 
 class PlanView(NamedTuple):

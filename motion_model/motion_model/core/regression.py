@@ -48,7 +48,7 @@ directions the slopes do not use; the textbook OLS prediction interval
 ``Sigma (1 + q~^T (X^T X)^-1 q~)`` at strength 0).
 """
 
-from typing import Callable, NamedTuple, Sequence, Union
+from typing import Callable, NamedTuple, Sequence
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -80,7 +80,7 @@ __all__ = [
 FloatArray = NDArray[np.float64]
 #: ``0.0`` (the paper's pseudo-inverse), a strength > 0, ``'auto'`` or one of
 #: :data:`RIDGE_METHODS`.
-RidgeSetting = Union[float, str]
+RidgeSetting = float | str
 #: The ways of choosing the strength from the training data (see the module docstring).
 RIDGE_METHODS = ('evidence', 'evidence-pooled', 'evidence-coefficient', 'gcv', 'loo',
                  'gcv-coefficient', 'loo-coefficient')

@@ -40,7 +40,7 @@ import json
 import math
 import os
 import pathlib
-from typing import Any, Iterator, Mapping, Sequence, Union
+from typing import Any, Iterator, Mapping, Sequence
 
 import numpy as np
 from numpy.typing import NDArray
@@ -52,7 +52,7 @@ from .regression import resolve_ridge
 __all__ = ['TaskModel', 'FORMAT_NAME', 'FORMAT_VERSION']
 
 FloatArray = NDArray[np.float64]
-PathLike = Union[str, 'os.PathLike[str]']
+PathLike = str | os.PathLike[str]
 
 #: The ``format`` field of a model file.
 FORMAT_NAME = 'motion_model.task_model'

@@ -14,7 +14,7 @@ from __future__ import annotations
 from collections.abc import Callable
 import math
 import pathlib
-from typing import Dict, List, Mapping, Sequence, Union
+from typing import Dict, List, Mapping, Sequence
 
 from motion_model.demo.metrics import phase_intervals
 from motion_model.demo.run_log import AnalysisError, RunLog
@@ -25,7 +25,7 @@ from numpy.typing import ArrayLike, NDArray
 __all__ = ['plot_trajectories', 'animate_run', 'arm_points']
 
 FloatArray = NDArray[np.float64]
-PathLike = Union[str, pathlib.Path]
+PathLike = str | pathlib.Path
 # One colour per phase, in task order (matplotlib's tab10: readable on white and in a GIF).
 _PHASE_COLOURS = ('#1f77b4', '#ff7f0e', '#2ca02c', '#d62728', '#9467bd', '#8c564b')
 

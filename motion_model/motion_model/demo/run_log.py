@@ -13,7 +13,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 import json
 import pathlib
-from typing import Dict, List, NamedTuple, Sequence, Union
+from typing import Dict, List, NamedTuple, Sequence
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -22,7 +22,7 @@ __all__ = ['AnalysisError', 'Series', 'series', 'PhaseMark', 'EventMark', 'RunLo
            'longest_gaps', 'save_log', 'load_log']
 
 FloatArray = NDArray[np.float64]
-PathLike = Union[str, pathlib.Path]
+PathLike = str | pathlib.Path
 
 
 class AnalysisError(ValueError):

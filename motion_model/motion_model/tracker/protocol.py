@@ -21,7 +21,7 @@ import enum
 import math
 import re
 import struct
-from typing import Callable, NamedTuple, TypeVar, Union
+from typing import Callable, NamedTuple, TypeVar
 
 from motion_model.tracker.errors import ConfigurationError, ProtocolError
 
@@ -358,7 +358,7 @@ def euler_deg_from_quaternion(q_wxyz: tuple[float, float, float, float]
     return math.degrees(azimuth), math.degrees(elevation), math.degrees(roll)
 
 
-ParseResult = Union[PoseRecord, Rejection]
+ParseResult = PoseRecord | Rejection
 
 
 @dataclass(frozen=True)

@@ -24,7 +24,6 @@ import sqlite3
 import struct
 import sys
 from typing import Any, Dict, Iterable, Iterator, List, NamedTuple, Sequence, Tuple
-from typing import Union
 import warnings
 
 import apsw
@@ -66,7 +65,7 @@ __all__ = [
 ]
 
 FloatArray = NDArray[np.float64]
-PathLike = Union[str, pathlib.Path]
+PathLike = str | pathlib.Path
 
 POSE_TYPE = 'geometry_msgs/msg/PoseStamped'
 TARGET_TYPE = 'geometry_msgs/msg/PointStamped'

@@ -17,7 +17,7 @@ import os
 import pathlib
 import textwrap
 import time
-from typing import Any, Dict, List, Sequence, Tuple, Union
+from typing import Any, Dict, List, Sequence, Tuple
 
 from motion_model.core.segmentation import Segment, segment_recording, TaskSpec
 from motion_model.core.segmentation.labels import Labels
@@ -35,7 +35,7 @@ import yaml
 __all__ = ['LearnedSegmentation', 'TaskScore', 'learn_segmentation', 'score_task',
            'read_recording_for', 'learned_block', 'dump_task']
 
-PathLike = Union[str, 'os.PathLike[str]']
+PathLike = str | os.PathLike[str]
 
 
 def read_recording_for(spec: TaskSpec, path: PathLike, *, progress: bool | None = None,

@@ -25,7 +25,7 @@ import math
 import os
 import pathlib
 import time
-from typing import Any, Dict, List, Mapping, Sequence, Tuple, Union
+from typing import Any, Dict, List, Mapping, Sequence, Tuple
 
 from motion_model.core import basis_derivative, ModelError, PhaseModel, TaskModel
 from motion_model.core.execution import demonstrated_final_velocity
@@ -59,7 +59,7 @@ __all__ = [
 ]
 
 FloatArray = NDArray[np.float64]
-PathLike = Union[str, 'os.PathLike[str]']
+PathLike = str | os.PathLike[str]
 
 
 class TrainingError(Exception):

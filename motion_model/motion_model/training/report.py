@@ -24,7 +24,7 @@ import math
 import os
 import pathlib
 import re
-from typing import Any, Dict, List, NamedTuple, Sequence, Tuple, Union
+from typing import Any, Dict, List, NamedTuple, Sequence, Tuple
 
 import matplotlib
 matplotlib.use('Agg')
@@ -47,7 +47,7 @@ __all__ = ['SECTIONS', 'BandCoverage', 'PhaseReport', 'ReportFiles', 'analyse_ph
            'leave_one_out_band', 'write_report']
 
 FloatArray = NDArray[np.float64]
-PathLike = Union[str, 'os.PathLike[str]']
+PathLike = str | os.PathLike[str]
 
 #: The sections every phase of the report has (the ids are ``<phase>-<section>``).
 SECTIONS = ('summary', 'demonstrations', 'hyperplanes', 'qq', 'coefficients', 'jackknife', 'loo',

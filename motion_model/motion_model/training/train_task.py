@@ -15,7 +15,7 @@ from dataclasses import dataclass
 import os
 import pathlib
 import time
-from typing import Any, List, TYPE_CHECKING, Union
+from typing import Any, List, TYPE_CHECKING
 
 from motion_model.core import ModelError
 from motion_model.core.segmentation import TaskSpec
@@ -27,7 +27,7 @@ if TYPE_CHECKING:
 
 __all__ = ['TRAINING_ERRORS', 'TrainedTask', 'train_task', 'phase_lines']
 
-PathLike = Union[str, 'os.PathLike[str]']
+PathLike = str | os.PathLike[str]
 
 #: What :func:`train_task` raises for bad input (a bag, a task file, a path): each names it.
 TRAINING_ERRORS = (BagError, TrainingError, ModelError, OSError)

@@ -22,7 +22,7 @@ from collections import deque
 from dataclasses import dataclass
 import math
 from typing import (Any, Deque, Dict, Iterable, List, Mapping, NamedTuple, Sequence,
-                    Tuple, Union)
+                    Tuple)
 
 from motion_model.core.segmentation.errors import SampleError, TaskSpecError
 from motion_model.core.segmentation.filter import (CausalDifferentiator, check_position,
@@ -150,7 +150,7 @@ class Segment:
         return float(self.times[-1] - self.times[0])
 
 
-Output = Union[Boundary, Segment]
+Output = Boundary | Segment
 
 
 class _Sample(NamedTuple):

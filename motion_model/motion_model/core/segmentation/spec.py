@@ -44,7 +44,7 @@ import copy
 from dataclasses import dataclass, field
 import math
 import os
-from typing import (Any, Callable, ClassVar, Dict, List, Mapping, Sequence, Tuple)
+from typing import Any, Callable, ClassVar, Dict, List, Mapping, Sequence, Tuple
 
 from motion_model.core.constraints import FREE_DURATION
 from motion_model.core.errors import InputError
