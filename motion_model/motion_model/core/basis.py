@@ -927,7 +927,7 @@ def harmonics_for_tolerance(grids: Sequence[ArrayLike], tolerance: float,
         raise InputError(f'tolerance must be a finite number > 0, got {tolerance!r}')
     arrays = [np.asarray(g, dtype=float) for g in grids]
     stacked = np.concatenate([a.reshape(a.shape[0], -1) for a in arrays], axis=1)
-    m = stacked.shape[0]
+    m: int = stacked.shape[0]
     n_max = min(_check_harmonics(max_harmonics), m - 2)
     full = encode(stacked, n_max)
     tau = np.linspace(0.0, 1.0, m)

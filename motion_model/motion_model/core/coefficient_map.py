@@ -60,9 +60,9 @@ class CoefficientMap:
         if f.ndim != 3 or f.shape[0] < 2:
             raise InputError(f'regression must have shape (N + 2, d, q + 1), got {f.shape}')
         self.regression: FloatArray = f
-        self.n_harmonics = f.shape[0] - 2
-        self.n_variables = f.shape[1]
-        self.n_conditions = f.shape[2] - 1
+        self.n_harmonics: int = f.shape[0] - 2
+        self.n_variables: int = f.shape[1]
+        self.n_conditions: int = f.shape[2] - 1
         self.starts = dict(starts)
         self.ends = dict(ends)
         eff = f.copy()

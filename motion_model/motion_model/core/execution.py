@@ -642,7 +642,8 @@ class TaskExecutor:
     def _current_position(self) -> FloatArray | None:
         plan = self._plan
         if plan is not None and self._run is not None and self._run.phase_started:
-            return plan.positions[max(plan.sent, 0)]
+            row: FloatArray = plan.positions[max(plan.sent, 0)]   # numpy types a row as Any
+            return row
         if self._hold is not None:
             return self._hold
         if self._state.pose is not None:

@@ -222,7 +222,7 @@ def _uniform_samples(times: FloatArray, duration: float) -> int | None:
     less than the rounding of the evaluation itself.  Such times are also finite and inside
     [0, T], so they need no other check (a NaN or an infinity fails the comparison).
     """
-    k = times.shape[0]
+    k: int = times.shape[0]
     if k > 2 and times[0] == 0.0 and times[-1] == duration:
         deviation = times / duration
         deviation -= _uniform_tau(k)

@@ -259,12 +259,13 @@ class PhasePlan:
             return sent
         # A nanosecond of slack: a row exactly the lead ahead, up to rounding, is the one.
         ahead = int(np.searchsorted(self.times, t + lead - 1e-9, side='left'))
-        return min(max(ahead, sent), self.times.shape[0] - 1)
+        last: int = self.times.shape[0] - 1
+        return min(max(ahead, sent), last)
 
     def can_replan(self, anchor: int, min_horizon_s: float) -> bool:
         """Tell whether a replan handing off at row ``anchor`` leaves enough of the phase."""
-        return (anchor + 1 < self.times.shape[0] and self.taus[anchor] < 1.0
-                and self.end_time - self.times[anchor] >= min_horizon_s)
+        return bool(anchor + 1 < self.times.shape[0] and self.taus[anchor] < 1.0
+                    and self.end_time - self.times[anchor] >= min_horizon_s)
 
     def correct(self, anchor: int, deviation: FloatArray | None,
                 change: FloatArray | None, reach_time: float | None, rate_hz: float,

@@ -126,7 +126,8 @@ class Retarget:
     def positions(self, positions: ArrayLike) -> FloatArray:
         """Return ``to + scale (p - origin)`` of points (..., 3) [m]."""
         p = np.asarray(positions, dtype=float)
-        return np.asarray(self.to) + self.scale * (p - np.asarray(self.origin))
+        moved: FloatArray = np.asarray(self.to) + self.scale * (p - np.asarray(self.origin))
+        return moved
 
     def component(self, value: float, axis: int) -> float:
         """Return one coordinate (``axis`` 0, 1, 2 for x, y, z) of a retargeted point [m]."""

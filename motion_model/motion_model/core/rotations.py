@@ -7,6 +7,8 @@ one rotation or an array of them along leading axes.
 
 from __future__ import annotations
 
+from typing import Callable, Tuple
+
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
@@ -16,6 +18,8 @@ __all__ = ['quaternion_to_matrix', 'matrix_to_quaternion', 'rotation_vector', 'r
            'normalized_quaternion', 'angle_between']
 
 FloatArray = NDArray[np.float64]
+# One of Shepperd's four cases: the quaternion's parts, times 2 s, from s.
+_Parts = Callable[[FloatArray], Tuple[FloatArray, FloatArray, FloatArray, FloatArray]]
 
 
 def normalized_quaternion(quaternion: ArrayLike, name: str = 'quaternion') -> FloatArray:
@@ -37,7 +41,8 @@ def normalized_quaternion(quaternion: ArrayLike, name: str = 'quaternion') -> Fl
     if np.any(norm < 1e-6):
         raise InputError(f'{name}: a quaternion of norm {float(np.min(norm)):.3g} is no rotation'
                          ' (expected norm 1)')
-    return q / norm
+    unit: FloatArray = q / norm
+    return unit
 
 
 def quaternion_to_matrix(quaternion: ArrayLike) -> FloatArray:
@@ -85,7 +90,7 @@ def matrix_to_quaternion(matrix: ArrayLike) -> FloatArray:
     candidates = np.stack([trace, m00, m11, m22], -1)
     pick = np.argmax(candidates, axis=-1)
     q = np.empty(r.shape[:-2] + (4,))
-    cases = (
+    cases: Tuple[Tuple[int, _Parts], ...] = (
         (0, lambda s: (r[..., 2, 1] - r[..., 1, 2], r[..., 0, 2] - r[..., 2, 0],
                        r[..., 1, 0] - r[..., 0, 1], s * s)),
         (1, lambda s: (s * s, r[..., 0, 1] + r[..., 1, 0], r[..., 0, 2] + r[..., 2, 0],
@@ -107,7 +112,8 @@ def matrix_to_quaternion(matrix: ArrayLike) -> FloatArray:
         values = np.stack(parts(s), -1) / (2.0 * s)[..., None]
         q[where] = values[where]
     q *= np.where(q[..., 3:] < 0.0, -1.0, 1.0)
-    return q / np.linalg.norm(q, axis=-1, keepdims=True)
+    unit: FloatArray = q / np.linalg.norm(q, axis=-1, keepdims=True)
+    return unit
 
 
 def rotation_vector(matrix: ArrayLike) -> FloatArray:
@@ -133,7 +139,8 @@ def rotation_vector(matrix: ArrayLike) -> FloatArray:
     with np.errstate(invalid='ignore', divide='ignore'):
         factor = np.where(sine > 1e-8, angle / np.where(sine > 1e-8, sine, 1.0),
                           2.0 + angle * angle / 12.0)
-    return vector * factor[..., None]
+    log: FloatArray = vector * factor[..., None]
+    return log
 
 
 def rotation_matrix(vector: ArrayLike) -> FloatArray:
@@ -163,7 +170,8 @@ def rotation_matrix(vector: ArrayLike) -> FloatArray:
     skew = np.stack([np.stack([zero, -z, y], -1), np.stack([z, zero, -x], -1),
                      np.stack([-y, x, zero], -1)], -2)
     identity = np.broadcast_to(np.eye(3), skew.shape)
-    return identity + a[..., None, None] * skew + b[..., None, None] * (skew @ skew)
+    exp: FloatArray = identity + a[..., None, None] * skew + b[..., None, None] * (skew @ skew)
+    return exp
 
 
 def angle_between(first: ArrayLike, second: ArrayLike) -> FloatArray:
@@ -181,4 +189,5 @@ def angle_between(first: ArrayLike, second: ArrayLike) -> FloatArray:
     """
     relative = np.swapaxes(np.asarray(first, dtype=float), -1, -2) @ np.asarray(second,
                                                                                 dtype=float)
-    return np.linalg.norm(rotation_vector(relative), axis=-1)
+    angle: FloatArray = np.linalg.norm(rotation_vector(relative), axis=-1)
+    return angle

@@ -579,8 +579,7 @@ def leave_one_out_error(demos: Sequence[Demonstration], conditions: ArrayLike,
                          'per demonstration')
     if len(demos) < 2:
         raise InputError(f'{len(demos)} demonstrations: leave-one-out needs at least 2')
-    fit: FitFunction = (phase_model_fitter(model) if hasattr(model, 'fit')
-                        else model)  # type: ignore[assignment]
+    fit: FitFunction = phase_model_fitter(model) if hasattr(model, 'fit') else model
     errors = np.empty(len(demos))
     for i, demo in enumerate(demos):
         tau, observed, duration, _ = resample(demo[0], demo[1], n_samples, f'demonstration {i}')

@@ -409,9 +409,12 @@ class _PseudoInverse:
         """Return ``J^+ y``."""
         if self._singular:
             raise RobotError('the chain is singular here: joint velocities are unbounded')
+        # scipy is untyped: its solution is named as the array it is.
         if self._wide:
-            return lapack.dpotrs(self._factor, self.matrix.T @ y)[0]
-        return self.matrix.T @ lapack.dpotrs(self._factor, y)[0]
+            solution: FloatArray = lapack.dpotrs(self._factor, self.matrix.T @ y)[0]
+            return solution
+        solution = self.matrix.T @ lapack.dpotrs(self._factor, y)[0]
+        return solution
 
     def smallest_singular_value(self, probe: FloatArray) -> float:
         """Return the smallest singular value of the matrix (``probe`` warm-starts it).

@@ -243,10 +243,11 @@ class Kinematics:
         self.joint_names = joint_names
         self.limits = limits
         self._n = len(joint_names)
-        self._idx_q = np.array([model.joints[model.getJointId(name)].idx_q
-                                for name in joint_names])
-        self._idx_v = np.array([model.joints[model.getJointId(name)].idx_v
-                                for name in joint_names])
+        # pinocchio is untyped: what it gives is named with the type it has.
+        self._idx_q: NDArray[np.intp] = np.array([model.joints[model.getJointId(name)].idx_q
+                                                  for name in joint_names])
+        self._idx_v: NDArray[np.intp] = np.array([model.joints[model.getJointId(name)].idx_v
+                                                  for name in joint_names])
         self._tip = model.getFrameId(tip_link, pin.FrameType.BODY)
         base = model.getFrameId(base_link, pin.FrameType.BODY)
         # Every joint above base_link is locked, so the base frame is fixed in the world.
@@ -255,7 +256,7 @@ class Kinematics:
         self._base_rotation_t = np.array(placement.rotation).T.copy()
         self._base_translation = np.array(placement.translation).copy()
         self._world = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
-        self._q_pin = pin.neutral(model)
+        self._q_pin: FloatArray = pin.neutral(model)
         self._zero = np.zeros(model.nv)
         self._identity = np.eye(self._n)
         # Fast paths for the common case (joint order = pinocchio's, base = world): the
@@ -427,7 +428,8 @@ class Kinematics:
         joints = [np.asarray(self._data.oMi[j].translation)
                   for j in range(1, self._model.njoints)]
         world = np.vstack([self._base_translation] + joints + [tip])
-        return (world - self._base_translation) @ self._base_rotation_t.T
+        points: FloatArray = (world - self._base_translation) @ self._base_rotation_t.T
+        return points
 
     def forward_jacobian(self, q: ArrayLike) -> tuple[FloatArray, FloatArray]:
         """
@@ -600,24 +602,27 @@ class Kinematics:
         qdd = self._pin.aba(self._model, self._data, self._pin_q(_array(q, (n,), 'q')).copy(),
                             self._pin_v(_array(qd, (n,), 'qd')).copy(),
                             self._pin_v(_array(tau, (n,), 'tau')).copy())
-        qdd = np.asarray(qdd)
-        return qdd.copy() if self._natural_order else qdd[self._idx_v].copy()
+        accelerations: FloatArray = np.asarray(qdd)
+        return accelerations.copy() if self._natural_order else accelerations[self._idx_v].copy()
 
     def _rnea(self, q: FloatArray, qd: FloatArray, qdd: FloatArray) -> FloatArray:
         """:meth:`inverse_dynamics` of checked arrays, without copies: a simulator's hot path."""
         if self._natural_order:
-            return np.asarray(self._pin.rnea(self._model, self._data, q, qd, qdd))
-        torques = self._pin.rnea(self._model, self._data, self._pin_q(q), self._pin_v(qd),
-                                 self._pin_v(qdd))
-        return np.asarray(torques)[self._idx_v]
+            torques: FloatArray = np.asarray(self._pin.rnea(self._model, self._data, q, qd, qdd))
+            return torques
+        torques = np.asarray(self._pin.rnea(self._model, self._data, self._pin_q(q),
+                                            self._pin_v(qd), self._pin_v(qdd)))
+        return torques[self._idx_v]
 
     def _aba(self, q: FloatArray, qd: FloatArray, tau: FloatArray) -> FloatArray:
         """:meth:`forward_dynamics` of checked arrays, without copies: a simulator's hot path."""
         if self._natural_order:
-            return np.asarray(self._pin.aba(self._model, self._data, q, qd, tau))
-        accelerations = self._pin.aba(self._model, self._data, self._pin_q(q),
-                                      self._pin_v(qd), self._pin_v(tau))
-        return np.asarray(accelerations)[self._idx_v]
+            accelerations: FloatArray = np.asarray(self._pin.aba(self._model, self._data, q, qd,
+                                                                 tau))
+            return accelerations
+        accelerations = np.asarray(self._pin.aba(self._model, self._data, self._pin_q(q),
+                                                 self._pin_v(qd), self._pin_v(tau)))
+        return accelerations[self._idx_v]
 
     # -- inverse kinematics ----------------------------------------------------------------
     def inverse(self, position: ArrayLike, q_seed: ArrayLike, tolerance_m: float = 1e-6,

@@ -106,7 +106,7 @@ class Labels:
 
     # -- reading and writing ----------------------------------------------------------------
     @classmethod
-    def load(cls, path: str | os.PathLike, phases: Sequence[str],
+    def load(cls, path: str | os.PathLike[str], phases: Sequence[str],
              task: str | None = None) -> Labels:
         """
         Read a labels file (``.csv``: CSV, anything else: YAML) and check it against a task.

@@ -231,7 +231,8 @@ def _first_true(condition: BoolArray) -> IntArray:
     """Index of the first True along axis 0 of (L, P), or L where there is none."""
     found = condition.any(axis=0)
     first = np.argmax(condition, axis=0)
-    return np.where(found, first, condition.shape[0]).astype(np.int64)
+    index: IntArray = np.where(found, first, condition.shape[0]).astype(np.int64)
+    return index
 
 
 class _Window:
@@ -241,7 +242,7 @@ class _Window:
         self.signals = signals
         self.start = instance.start
         self.samples = np.arange(instance.start + 1, instance.horizon + 1)
-        self.elapsed = signals.times[self.samples] - signals.times[instance.start]
+        self.elapsed: FloatArray = signals.times[self.samples] - signals.times[instance.start]
         self.ready = signals.ready[self.samples]
 
     def debounced(self, min_duration: FloatArray) -> BoolArray:

@@ -158,7 +158,7 @@ class _Sample(NamedTuple):
     position: FloatArray     # as measured
     estimate: KinematicEstimate
     number: int              # index among the samples fed since the last reset
-    events: frozenset        # the world events that came with it
+    events: frozenset[str]   # the world events that came with it
 
 
 class _Hold:
@@ -295,7 +295,7 @@ class PhaseStateMachine:
         self._duration: float | None = None
         self._armed: Dict[int, bool] = {}
         self._holds: Dict[int, _Hold] = {}
-        self._phase_events: frozenset = frozenset()   # events seen in the running phase
+        self._phase_events: frozenset[str] = frozenset()   # events seen in the running phase
         self._estimate: KinematicEstimate | None = None
         self._counts: Dict[str, Dict[str, int]] = {p.name: {} for p in self.spec.phases}
         self._targets: Dict[str, FloatArray | None] = {}
@@ -598,7 +598,7 @@ class PhaseStateMachine:
                     values[i] = point[axis]
         return values
 
-    def _fired(self, phase: PhaseSpec, sample: _Sample, elapsed: float, events: frozenset,
+    def _fired(self, phase: PhaseSpec, sample: _Sample, elapsed: float, events: frozenset[str],
                synchronising: bool) -> Tuple[Criterion, _Sample] | None:
         """Return the first end criterion of ``phase`` that fires on ``sample``, or None.
 

@@ -415,7 +415,7 @@ class TaskSpec:
 
     # -- reading and writing ----------------------------------------------------------------
     @classmethod
-    def load(cls, path: str | os.PathLike) -> TaskSpec:
+    def load(cls, path: str | os.PathLike[str]) -> TaskSpec:
         """
         Read and check a task file.
 

@@ -238,7 +238,7 @@ class TaskTemplate:
     source: str
 
     @classmethod
-    def load(cls, path: str | os.PathLike) -> TaskTemplate:
+    def load(cls, path: str | os.PathLike[str]) -> TaskTemplate:
         """
         Read and check a template.
 
