@@ -13,6 +13,7 @@ CONFIG = PACKAGE / 'mypy.ini'
 # two distributions' venvs install different rclpy): a warm run re-checks what changed only.
 CACHE = pathlib.Path(tempfile.gettempdir()) / 'motion_model-mypy-{}'.format(
     hashlib.sha256(f'{PACKAGE}\0{sys.executable}'.encode()).hexdigest()[:16])
+PROBE_CACHE = CACHE.with_name(CACHE.name + '-probe')
 
 
 def _mypy(*arguments: str, cwd: pathlib.Path, cache: pathlib.Path) -> subprocess.CompletedProcess:
@@ -55,7 +56,7 @@ def test_the_configuration_is_strict_where_it_says(tmp_path):
         (tmp_path / 'motion_model' / name / '__init__.py').write_text('')
         (tmp_path / 'motion_model' / name / 'probe.py').write_text(PROBE)
     result = _mypy(*(f'motion_model/{name}/probe.py' for name in modules), cwd=tmp_path,
-                   cache=tmp_path / 'cache')
+                   cache=PROBE_CACHE)
     assert result.returncode == 1, result.stdout + result.stderr
     errors = {(match['module'], match['code'])
               for match in re.finditer(r'^motion_model/(?P<module>\w+)/probe\.py:\d+: error: '
