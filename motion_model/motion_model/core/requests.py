@@ -18,6 +18,7 @@ from numpy.typing import ArrayLike, NDArray
 from .constraints import FREE_DURATION
 from .errors import InputError, ModelError, NotFittedError
 from .phase_model import PhaseModel
+from .task_model import TaskModel
 
 __all__ = ['MAX_SAMPLES', 'RequestError', 'GenerateRequest', 'GenerateResult',
            'check_generate_request', 'generate', 'outside_training']
@@ -102,7 +103,7 @@ def _finite(value: float) -> bool:
     return isinstance(value, (int, float, np.floating, np.integer)) and math.isfinite(value)
 
 
-def check_generate_request(models: Mapping[str, PhaseModel], phase: str,
+def check_generate_request(models: TaskModel | Mapping[str, PhaseModel], phase: str,
                            conditions: ArrayLike, duration: float, sample_rate: float,
                            final_velocity_names: Sequence[str] = (),
                            final_velocity_values: ArrayLike = (),
@@ -111,8 +112,8 @@ def check_generate_request(models: Mapping[str, PhaseModel], phase: str,
 
     Parameters
     ----------
-    models : mapping of str to PhaseModel
-        The task's phase models (a TaskModel).
+    models : TaskModel or mapping of str to PhaseModel
+        The task's phase models.
     phase : str
         Phase name.
     conditions : array_like, shape (q,)
@@ -230,12 +231,13 @@ def outside_training(model: PhaseModel, conditions: ArrayLike,
             if value < lo - d or value > hi + d]
 
 
-def generate(models: Mapping[str, PhaseModel], request: GenerateRequest) -> GenerateResult:
+def generate(models: TaskModel | Mapping[str, PhaseModel],
+             request: GenerateRequest) -> GenerateResult:
     """Generate the trajectory of a checked request, constrained when it asks.
 
     Parameters
     ----------
-    models : mapping of str to PhaseModel
+    models : TaskModel or mapping of str to PhaseModel
         The task's phase models.
     request : GenerateRequest
         From :func:`check_generate_request`.

@@ -35,6 +35,7 @@ from motion_model.nodes.juggling_world import JugglingWorldNode
 from motion_model.nodes.reaching_world import ReachingWorldNode
 from motion_model.nodes.trajectory_server import TrajectoryServerNode
 import rclpy
+from rclpy.clock import ROSClock
 from rclpy.event_handler import EventHandler
 from rclpy.executors import ShutdownException, SingleThreadedExecutor, TimeoutException
 from rclpy.node import Node
@@ -110,7 +111,8 @@ class _Direct:
         self._timers: List[Any] = []
         self._subscriptions: List[Any] = []
         for node in nodes:
-            self._timers += [t for t in node.timers if _arguments(t.callback) == 0]
+            self._timers += [t for t in node.timers
+                             if t.callback is not None and _arguments(t.callback) == 0]
             self._subscriptions += [s for s in node.subscriptions
                                     if _arguments(s.callback) == 1]
 
@@ -129,6 +131,13 @@ class _Direct:
                 ran += 1
                 _settle(subscription.callback(taken[0]), subscription)
         return ran
+
+
+def _ros_clock(node: Node) -> ROSClock:
+    """Return the node's clock, whose ROS time the loop overrides."""
+    clock = node.get_clock()
+    assert isinstance(clock, ROSClock)      # a Node's clock is always one (rclpy's Node)
+    return clock
 
 
 def _arguments(callback: Callable[..., Any]) -> int:
@@ -190,7 +199,7 @@ class LockstepLoop:
             self.nodes.append(self._monitor_node)
             self.recorder = Recorder(self._monitor_node, mode,
                                      needs_ball=world == 'juggling_world')
-            self._clocks = [self._monitor_node.get_clock()]
+            self._clocks = [_ros_clock(self._monitor_node)]
             for name in (world, *NODES[1:]):
                 # No parameter services: nobody outside sets them, and each of their six
                 # services would be one more entity in every wait set of the drain.
@@ -198,7 +207,7 @@ class LockstepLoop:
                                      parameter_overrides=node_parameters(
                                          name, config_dir, overrides.get(name)))
                 self.nodes.append(node)
-                self._clocks.append(node.get_clock())
+                self._clocks.append(_ros_clock(node))
             for node in self.nodes:
                 self._dropped.append((node, _drop_qos_event_handlers(node)))
             for node in (self._clock_node, *self.nodes):

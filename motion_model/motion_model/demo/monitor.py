@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import math
 import time
-from typing import Any, Dict, List, Tuple
+from typing import Any, Callable, Dict, List, Tuple
 
 from geometry_msgs.msg import PointStamped, PoseStamped, Vector3Stamped
 from motion_model.demo.run_log import EventMark, PhaseMark, RunLog, series
@@ -23,8 +23,10 @@ from motion_model_interfaces.msg import PhaseEvent, WorldEvent
 import numpy as np
 import rclpy
 from rclpy.action import ActionClient
+from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
+from std_msgs.msg import Header
 from trajectory_msgs.msg import MultiDOFJointTrajectory
 
 __all__ = ['Recorder', 'Monitor']
@@ -46,7 +48,7 @@ class Recorder:
         from ``setpoint``.
     """
 
-    def __init__(self, node: Any, mode: str = 'trajectory', needs_ball: bool = True) -> None:
+    def __init__(self, node: Node, mode: str = 'trajectory', needs_ball: bool = True) -> None:
         if mode not in ('trajectory', 'stream'):
             raise ValueError(f"mode: expected 'trajectory' or 'stream', got {mode!r}")
         self.mode = mode
@@ -76,10 +78,11 @@ class Recorder:
         sub(JointState, 'joint_states', self._on_joints, stream)
         sub(PhaseEvent, 'phase', self._on_phase, marks)
         sub(WorldEvent, 'events', self._on_event, marks)
-        self.action: Any = ActionClient(node, ExecuteTask, '/trajectory_server/execute_task')
+        self.action: ActionClient = ActionClient(node, ExecuteTask,
+                                                 '/trajectory_server/execute_task')
         self.goal_type = ExecuteTask.Goal
 
-    def _recorder(self, topic: str, msg_type: Any) -> Any:
+    def _recorder(self, topic: str, msg_type: Any) -> Callable[[bytes], None]:
         rows = self.samples[topic]
 
         def record(data: bytes) -> None:
@@ -87,10 +90,10 @@ class Recorder:
             rows.append((sample.stamp.sec + 1e-9 * sample.stamp.nanosec, sample.x, sample.z))
         return record
 
-    def _on_joints(self, msg: Any) -> None:
+    def _on_joints(self, msg: JointState) -> None:
         self.joint_rows.append((self._time(msg.header), *msg.position))
 
-    def _on_plan(self, msg: Any) -> None:
+    def _on_plan(self, msg: MultiDOFJointTrajectory) -> None:
         """Record a Cartesian plan: it replaces the rest of the previous one from its start."""
         if not msg.points:
             return
@@ -106,15 +109,15 @@ class Recorder:
             rows.append((start + offset.sec + 1e-9 * offset.nanosec, xyz.x, xyz.z))
 
     @staticmethod
-    def _time(header: Any) -> float:
+    def _time(header: Header) -> float:
         return float(header.stamp.sec) + 1e-9 * float(header.stamp.nanosec)
 
-    def _on_phase(self, msg: Any) -> None:
+    def _on_phase(self, msg: PhaseEvent) -> None:
         self.phases.append((self._time(msg.header), msg.phase, self._kinds.get(msg.kind, '?'),
                             msg.reason))
         self.last_mark = time.monotonic()
 
-    def _on_event(self, msg: Any) -> None:
+    def _on_event(self, msg: WorldEvent) -> None:
         self.events.append((self._time(msg.header), msg.name,
                             (msg.position.x, msg.position.z), (msg.velocity.x, msg.velocity.z)))
 

@@ -69,7 +69,7 @@ def reaching_world_parameters(world: Dict[str, Any], server: Dict[str, Any],
 class ReachResult(NamedTuple):
     """One reach of the run."""
 
-    index: int
+    number: int                   # 1, 2, ... (a field 'index' would hide tuple.index)
     jumped: bool
     end_error_m: float            # the hand at the hold's end from the final target
     end_speed: float              # [m/s] when the reach phase ended
@@ -133,7 +133,7 @@ def demonstrated_peak_speeds(demos: Sequence[Any]) -> np.ndarray:
 
 def reach_line(r: ReachResult, total: int) -> str:
     """Return the printed line of one reach."""
-    line = (f'reach {r.index:2d}/{total}: end error {1e3 * r.end_error_m:.1f} mm, peak '
+    line = (f'reach {r.number:2d}/{total}: end error {1e3 * r.end_error_m:.1f} mm, peak '
             f'{r.peak_speed:.2f} m/s; at the reach phase end {1e3 * r.pass_error_m:.1f} mm '
             f'off, at {r.end_speed:.2f} m/s')
     if r.jumped:

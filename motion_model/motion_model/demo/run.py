@@ -36,7 +36,8 @@ from typing import Any, Dict, List, Sequence, Tuple, TYPE_CHECKING
 
 from motion_model.core import ModelError, TaskModel
 from motion_model.core.execution import ExecutionError, TaskExecutor
-from motion_model.core.segmentation import retargeted, segment_recording, TaskSpec
+from motion_model.core.segmentation import (EventCriterion, PositionReached, retargeted,
+                                            segment_recording, TaskSpec)
 from motion_model.demo import loop_config, pictures, reaching
 from motion_model.demo.metrics import (cycle_metrics, demonstrated_catch_range,
                                        min_toss_speed, quality_targets, summarize)
@@ -560,7 +561,7 @@ def _chain(robot: str, arm: Dict[str, Any]) -> Any:
 
 def _end_radius(spec: TaskSpec, phase: str) -> float | None:
     """Return the radius [m] of a phase's position_reached end criterion (None without one)."""
-    reached = spec.phase(phase).criteria('position_reached')
+    reached = [c for c in spec.phase(phase).end if isinstance(c, PositionReached)]
     return float(reached[0].radius) if reached else None
 
 
@@ -569,8 +570,8 @@ def _targets(spec: TaskSpec, model_path: pathlib.Path, demos: Dict[str, Any],
              cycles: int) -> List[str]:
     """Return the lines of the quality targets (release speed, catch x, shape distance)."""
     toss = spec.phases[0].name
-    catch = next((p.name for p in spec.phases for c in p.criteria('event')
-                  if c.name == 'catch'), None)
+    catch = next((p.name for p in spec.phases for c in p.end
+                  if isinstance(c, EventCriterion) and c.name == 'catch'), None)
     try:
         # What the server imposes on the toss's end: the plan's release velocity.
         planned = TaskExecutor(TaskModel.load(model_path), spec).final_velocity(toss)

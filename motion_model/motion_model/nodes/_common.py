@@ -20,6 +20,7 @@ from ament_index_python.packages import get_package_share_directory
 from diagnostic_msgs.msg import KeyValue
 from geometry_msgs.msg import Point, PointStamped, PoseStamped, TwistStamped, Vector3Stamped
 import numpy as np
+from numpy.typing import ArrayLike
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 import rclpy
 from rclpy.context import Context
@@ -151,7 +152,7 @@ def duration_to_seconds(duration: Any) -> float:
     return duration.sec + 1e-9 * duration.nanosec
 
 
-def _xyz(values: Sequence[float]) -> tuple[float, float, float]:
+def _xyz(values: ArrayLike) -> tuple[float, float, float]:
     arr = np.asarray(values, dtype=float).ravel()
     if arr.shape[0] == 2:   # the x-z plane of the juggling task: y = 0
         return float(arr[0]), 0.0, float(arr[1])
@@ -160,13 +161,13 @@ def _xyz(values: Sequence[float]) -> tuple[float, float, float]:
     return float(arr[0]), float(arr[1]), float(arr[2])
 
 
-def point_msg(values: Sequence[float]) -> Point:
+def point_msg(values: ArrayLike) -> Point:
     """Return a geometry_msgs/Point from (x, y, z) or, in the x-z plane, (x, z) [m]."""
     x, y, z = _xyz(values)
     return Point(x=x, y=y, z=z)
 
 
-def pose_stamped(stamp: Any, frame_id: str, position: Sequence[float]) -> PoseStamped:
+def pose_stamped(stamp: Any, frame_id: str, position: ArrayLike) -> PoseStamped:
     """Return a PoseStamped at `position` [m] with the identity orientation."""
     msg = PoseStamped()
     msg.header.stamp = stamp
@@ -176,7 +177,7 @@ def pose_stamped(stamp: Any, frame_id: str, position: Sequence[float]) -> PoseSt
     return msg
 
 
-def point_stamped(stamp: Any, frame_id: str, position: Sequence[float]) -> PointStamped:
+def point_stamped(stamp: Any, frame_id: str, position: ArrayLike) -> PointStamped:
     """Return a PointStamped at `position` [m]."""
     msg = PointStamped()
     msg.header.stamp = stamp
@@ -185,7 +186,7 @@ def point_stamped(stamp: Any, frame_id: str, position: Sequence[float]) -> Point
     return msg
 
 
-def twist_stamped(stamp: Any, frame_id: str, velocity: Sequence[float]) -> TwistStamped:
+def twist_stamped(stamp: Any, frame_id: str, velocity: ArrayLike) -> TwistStamped:
     """Return a TwistStamped with linear velocity `velocity` [m/s] and no rotation."""
     msg = TwistStamped()
     msg.header.stamp = stamp
@@ -195,7 +196,7 @@ def twist_stamped(stamp: Any, frame_id: str, velocity: Sequence[float]) -> Twist
     return msg
 
 
-def vector3_stamped(stamp: Any, frame_id: str, vector: Sequence[float]) -> Vector3Stamped:
+def vector3_stamped(stamp: Any, frame_id: str, vector: ArrayLike) -> Vector3Stamped:
     """Return a Vector3Stamped of `vector`."""
     msg = Vector3Stamped()
     msg.header.stamp = stamp
@@ -457,7 +458,7 @@ def _before_exit(node: Node, spinner: Executor, signum: int) -> None:
         spinner.spin_once(timeout_sec=min(left, _BEFORE_EXIT_POLL_S))
 
 
-def run_node(factory: Callable[[], Node], args: Sequence[str] | None = None,
+def run_node(factory: Callable[[], Node], args: list[str] | None = None,
              executor: Callable[[], Executor] = default_executor) -> None:
     """Init rclpy, spin the node `factory()` builds until SIGINT, SIGTERM or shutdown, clean up.
 

@@ -14,6 +14,7 @@ from action_msgs.msg import GoalStatus
 from rclpy.action import ActionClient
 from rclpy.node import Node
 from rclpy.task import Future
+from trajectory_msgs.msg import JointTrajectory
 
 __all__ = ['FollowJointTrajectoryClient']
 
@@ -60,7 +61,7 @@ class FollowJointTrajectoryClient:
         """Tell whether the controller's action server is there."""
         return bool(self._client.server_is_ready())
 
-    def send(self, trajectory: Any) -> None:
+    def send(self, trajectory: JointTrajectory) -> None:
         """Send a trajectory_msgs/JointTrajectory as the new goal."""
         self._latest += 1
         serial = self._latest

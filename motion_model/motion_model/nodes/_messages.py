@@ -18,6 +18,7 @@ from motion_model.core.requests import GenerateResult
 from motion_model.core.rotations import matrix_to_quaternion
 from motion_model.robot import JointPlan
 from motion_model_interfaces.msg import PhaseEvent
+from motion_model_interfaces.srv import GenerateTrajectory
 from nav_msgs.msg import Path
 import numpy as np
 from trajectory_msgs.msg import (JointTrajectory, JointTrajectoryPoint, MultiDOFJointTrajectory,
@@ -37,7 +38,8 @@ def duration_msg(seconds: float) -> Duration:
     return Duration(sec=ns // 10 ** 9, nanosec=ns % 10 ** 9)
 
 
-def generated(response: Any, result: GenerateResult) -> Any:
+def generated(response: GenerateTrajectory.Response,
+              result: GenerateResult) -> GenerateTrajectory.Response:
     """Fill a GenerateTrajectory response with a result: success, arrays row-major."""
     response.success = True
     response.message = result.message

@@ -19,6 +19,7 @@ from motion_model.core.execution import ExecutionError, FinishedNotice, TaskExec
 from motion_model.nodes._server_outputs import ArmOutputs
 from motion_model_interfaces.action import ExecuteTask
 from rclpy.action import ActionServer, CancelResponse, GoalResponse
+from rclpy.action.server import ServerGoalHandle
 from rclpy.node import Node
 from rclpy.task import Future
 
@@ -32,7 +33,7 @@ class Run:
     phase: str | None
     cycles: int
     deadline: float                 # start even without the arm at this executor time [s]
-    goal: Any = None                # the goal handle; None for a run_on_activate run
+    goal: ServerGoalHandle | None = None    # the goal's handle; None for run_on_activate
     done: Future | None = None      # a goal's: resolved with the run's FinishedNotice
     serial: int = 0                 # the run's number once started; 0 while waiting
 
@@ -81,22 +82,24 @@ class _DeferredActionServer(ActionServer):
     """
 
     def __init__(self, node: Node, action_type: Any, name: str,
-                 on_execute: Callable[[Any], None], **kwargs: Any) -> None:
+                 on_execute: Callable[[ServerGoalHandle], None], **kwargs: Any) -> None:
         self._on_execute = on_execute
         super().__init__(node, action_type, name, self._not_finished, **kwargs)
 
-    def notify_execute(self, goal_handle: Any, execute_callback: Any) -> None:
+    def notify_execute(self, goal_handle: ServerGoalHandle,
+                       execute_callback: Callable[[ServerGoalHandle], Any] | None) -> None:
         """Hand a goal that ``execute()`` started to `on_execute`; see :meth:`finish`."""
         if execute_callback is None:
             self._on_execute(goal_handle)
         else:
             super().notify_execute(goal_handle, execute_callback)
 
-    def finish(self, goal_handle: Any, execute_callback: Callable[[Any], Any]) -> None:
+    def finish(self, goal_handle: ServerGoalHandle,
+               execute_callback: Callable[[ServerGoalHandle], Any]) -> None:
         """Run `execute_callback` (it ends the goal and returns its result) in the next spin."""
         super().notify_execute(goal_handle, execute_callback)
 
-    def _not_finished(self, goal_handle: Any) -> Any:
+    def _not_finished(self, goal_handle: ServerGoalHandle) -> ExecuteTask.Result:
         # Only a goal started with an explicit callback comes here, and none is.
         raise RuntimeError('execute_task: a goal was executed without its run')
 
@@ -126,7 +129,7 @@ class Runs:
             node, ExecuteTask, '~/execute_task', self._on_execute,
             goal_callback=self._on_goal, cancel_callback=lambda _: CancelResponse.ACCEPT)
 
-    def new(self, phase: str | None, cycles: int, goal: Any = None,
+    def new(self, phase: str | None, cycles: int, goal: ServerGoalHandle | None = None,
             done: Future | None = None) -> Run:
         """Return a run of `phase` (None: the task) that waits at most start_wait_s from now."""
         return Run(phase, cycles, self._host.now() + self._host.start_wait_s, goal, done)
@@ -219,7 +222,7 @@ class Runs:
         return self.serial
 
     # -- the action -------------------------------------------------------------------------
-    def _on_goal(self, goal: Any) -> GoalResponse:
+    def _on_goal(self, goal: ExecuteTask.Goal) -> GoalResponse:
         label = self._host.lifecycle_label
         if label != 'active':
             self._node.get_logger().warning(
@@ -232,7 +235,7 @@ class Runs:
         self._goal_accepted = True
         return GoalResponse.ACCEPT
 
-    def _on_execute(self, goal_handle: Any) -> None:
+    def _on_execute(self, goal_handle: ServerGoalHandle) -> None:
         """Start serving a goal that went to EXECUTING: its run is asked for, nothing waits."""
         self._goal_accepted = False
         request = goal_handle.request
@@ -244,10 +247,13 @@ class Runs:
         done.add_done_callback(lambda _: self._action.finish(goal_handle, self._result))
         self.request(run)
 
-    def _result(self, goal_handle: Any) -> Any:
+    def _result(self, goal_handle: ServerGoalHandle) -> ExecuteTask.Result:
         """End the goal with its run's result (the execute callback, run once at the end)."""
         run, self.goal = self.goal, None
-        notice: FinishedNotice = run.done.result()
+        # Only the goal's run's done future, resolved with its notice, schedules this.
+        assert run is not None and run.done is not None
+        notice = run.done.result()
+        assert isinstance(notice, FinishedNotice)
         result = ExecuteTask.Result(success=notice.success, message=notice.message,
                                     cycles_completed=notice.cycles_completed,
                                     replans=notice.replans,
@@ -267,7 +273,9 @@ class Runs:
         executor = host.task_executor
         if run is None or executor is None or run.done is None or run.done.done():
             return
-        if run.goal.is_cancel_requested:
+        handle = run.goal
+        assert handle is not None       # the goal's run (made by _on_execute) has its handle
+        if handle.is_cancel_requested:
             if run.serial == 0:
                 self.waiting = None
                 host.set_ticking()
@@ -287,4 +295,4 @@ class Runs:
         if plan is not None and plan.handed_out > 0:
             x, y, z = plan.positions[plan.handed_out - 1].tolist()
             feedback.setpoint = Point(x=x, y=y, z=z)
-        run.goal.publish_feedback(feedback)
+        handle.publish_feedback(feedback)

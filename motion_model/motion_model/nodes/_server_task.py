@@ -17,7 +17,9 @@ from motion_model.core.requests import check_generate_request, generate, Generat
 from motion_model.core.segmentation import TaskSpec
 from motion_model.core.task_model import TaskModel
 from motion_model.nodes._messages import generated
+from motion_model_interfaces.srv import GenerateTrajectory, LoadModel
 import numpy as np
+from rclpy.impl.rcutils_logger import RcutilsLogger
 
 __all__ = ['ServerTask', 'answer_generate', 'answer_load_model']
 
@@ -80,7 +82,7 @@ class ServerTask:
         else:
             self.config = dataclasses.replace(self.config, **changes)
 
-    def generate(self, request: Any) -> GenerateResult:
+    def generate(self, request: GenerateTrajectory.Request) -> GenerateResult:
         """Answer a GenerateTrajectory request's fields from the model loaded.
 
         Raises
@@ -99,7 +101,9 @@ class ServerTask:
             list(request.free_conditions)))
 
 
-def answer_load_model(task: ServerTask | None, logger: Any, request: Any, response: Any) -> Any:
+def answer_load_model(task: ServerTask | None, logger: RcutilsLogger,
+                      request: LoadModel.Request,
+                      response: LoadModel.Response) -> LoadModel.Response:
     """Answer a LoadModel request: the model replaces the task's from the next phase on.
 
     A file refused (or an empty path, or no task yet) leaves the model loaded before; the
@@ -126,7 +130,8 @@ def answer_load_model(task: ServerTask | None, logger: Any, request: Any, respon
     return response
 
 
-def answer_generate(task: ServerTask | None, request: Any, response: Any) -> Any:
+def answer_generate(task: ServerTask | None, request: GenerateTrajectory.Request,
+                    response: GenerateTrajectory.Response) -> GenerateTrajectory.Response:
     """Answer a GenerateTrajectory request (a bad one: success false, with what is wrong)."""
     try:
         if task is None:

@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import importlib
 import math
-from typing import Any
+from typing import Any, TYPE_CHECKING
 
 from geometry_msgs.msg import PoseStamped, TwistStamped, Vector3Stamped
 from motion_model import robot
@@ -33,10 +33,14 @@ from motion_model.sim.serial_arm import SerialArm, SerialArmParams, StreamAccele
 import numpy as np
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.action import ActionServer, CancelResponse, GoalResponse
+from rclpy.action.server import ServerGoalHandle
 from rclpy.node import Node
 from rclpy.task import Future
 from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory
+
+if TYPE_CHECKING:
+    from control_msgs.action import FollowJointTrajectory   # optional: imported where it is
 
 __all__ = ['ArmSimNode', 'main']
 
@@ -274,7 +278,7 @@ class ArmSimNode(Node):
             self.get_logger().warning(f'joint_trajectory refused, keeping the trajectory the arm'
                                       f' had: {refused}')
 
-    def _on_goal(self, goal: Any) -> GoalResponse:
+    def _on_goal(self, goal: FollowJointTrajectory.Goal) -> GoalResponse:
         # The trajectory is checked on acceptance, as a JTC does: a bad one is rejected.
         arm = self._arm
         assert arm is not None
@@ -286,7 +290,7 @@ class ArmSimNode(Node):
             return GoalResponse.REJECT
         return GoalResponse.ACCEPT
 
-    async def _execute_goal(self, handle: Any) -> Any:
+    async def _execute_goal(self, handle: ServerGoalHandle) -> FollowJointTrajectory.Result:
         result = self._fjt.Result()
         refused = self._set_trajectory(handle.request.trajectory)
         if refused is not None:
@@ -296,7 +300,9 @@ class ArmSimNode(Node):
         goal = _Goal(self._follower.end_time or 0.0)
         self._goal = goal
         try:
-            ok, message = await goal.done
+            outcome = await goal.done
+            assert outcome is not None      # finish() resolves it, never a cancel
+            ok, message = outcome
         finally:
             if self._goal is goal:
                 self._goal = None

@@ -90,7 +90,7 @@ class PolhemusDriver(LifecycleNode):
         super().__init__('polhemus_driver', **kwargs)
         declare_parameters(self, PARAMETERS)
         self._device: TrackerDevice | None = None
-        self._pose_publishers: dict[int, LifecyclePublisher[PoseStamped]] = {}
+        self._pose_publishers: dict[int, LifecyclePublisher] = {}    # of PoseStamped
         self._reader: threading.Thread | None = None
         self._stop_reader = threading.Event()
         self.context.on_shutdown(self._stop_reader.set)

@@ -147,7 +147,8 @@ class ReachingWorldNode(Node):
             target = self._low + self._rng.uniform(0.0, 1.0, 3) * (self._high - self._low)
             trial = ReachTrial(now, hand, target)
             if self._rng.uniform() < self._jump_fraction:
-                trial.due_jump = now + float(self._rng.uniform(*self._jump_after))
+                trial.due_jump = now + float(self._rng.uniform(self._jump_after[0],
+                                                               self._jump_after[1]))
                 trial.jump_to = self._jumped(target)
             self.trials.append(trial)
             self._publish(target)
@@ -168,7 +169,7 @@ class ReachingWorldNode(Node):
         middle = 0.5 * (self._low + self._high)
         side = 1.0 if target[1] < middle[1] else -1.0
         direction = np.array([0.0, side, float(self._rng.normal(0.0, 0.3))])
-        size = float(self._rng.uniform(*self._jump_m))
+        size = float(self._rng.uniform(self._jump_m[0], self._jump_m[1]))
         if self._low[1] == self._high[1]:
             # Targets in the x-z plane (a planar arm's task): up or down, towards the middle.
             direction = np.array([float(self._rng.normal(0.0, 0.3)), 0.0,

@@ -136,7 +136,7 @@ class JointSpaceSettings:
     rate_hz: float = 50.0
     controller_rate_hz: float = 1000.0
     orientation: str = 'auto'
-    fixed_orientation: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 1.0)
+    fixed_orientation: tuple[float, ...] = (0.0, 0.0, 0.0, 1.0)   # 4 values: checked
     base_pose: tuple[float, ...] = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
     check_effort: bool = True
     redundancy: Redundancy | None = None

@@ -127,8 +127,8 @@ def _draw(ax: Any, criterion: Criterion, signals: Signals, phase_variables: Tupl
         else:
             since = at >= start_s
             peak = np.maximum.accumulate(np.where(since, speed, 0.0))
-            level = np.array([criterion.level(p) for p in peak])
-            ax.plot(at[since], level[since], color='#d62728', lw=1, ls='--')
+            levels = np.array([criterion.level(p) for p in peak])
+            ax.plot(at[since], levels[since], color='#d62728', lw=1, ls='--')
         return f'speed ({"".join(criterion.components or phase_variables)}) [m/s]'
     if isinstance(criterion, PositionReached):
         points = np.full((t.size, 3), math.nan)
@@ -246,15 +246,15 @@ def learned_section(result: TrainingResult, out: pathlib.Path, dpi: int,
     for name, rule in learned['phases'].items():
         ranges = ', '.join(f'{html.escape(k)} {v[0]:g}..{v[1]:g}'
                            for k, v in rule.get('ranges', {}).items())
-        segments = ', '.join(f'{html.escape(r)}: {c["accepted"]} accepted, {c["rejected"]} '
-                             'rejected' for r, c in rule.get('segments', {}).items())
+        counts = ', '.join(f'{html.escape(r)}: {c["accepted"]} accepted, {c["rejected"]} '
+                           'rejected' for r, c in rule.get('segments', {}).items())
         tried = ', '.join(f'{html.escape(t["candidate"])} {t["left_out_error_ms"]:.0f}'
                           for t in sorted(rule.get('tried', []),
                                           key=lambda t: t['left_out_error_ms']))
         rows.append([html.escape(name), html.escape(rule['rule']),
                      f'{rule["min_duration_s"]:g}', ranges or '-',
                      _errors(rule.get('labelled')), _errors(rule.get('left_out')),
-                     _errors(rule.get('unlabelled')), segments or '-', tried])
+                     _errors(rule.get('unlabelled')), counts or '-', tried])
     recording, segments = _recording(result, learned['recording'])
     images: List[pathlib.Path] = []
     if recording is not None and learned['labelled']:

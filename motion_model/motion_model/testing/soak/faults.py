@@ -39,6 +39,7 @@ import numpy as np
 if TYPE_CHECKING:
     from motion_model.testing.soak.goals import Goals
     from motion_model.testing.soak.watcher import Watcher
+    from rclpy.action.client import ClientGoalHandle
 
 __all__ = ['Loop', 'FaultInjector', 'corrupt_copies']
 
@@ -226,27 +227,30 @@ class FaultInjector:
         self.loop.watcher.tracker_waiting.append(fault)
 
     # -- the goals ---------------------------------------------------------------------------
-    def _goal_running(self, fault: Fault) -> bool:
+    def _goal_running(self, fault: Fault) -> ClientGoalHandle | None:
+        """Return the running goal, waiting up to 10 s for one (None: none, said in `fault`)."""
         goals = self.loop.goals
         if not self.loop.wait(lambda: goals.active is not None, 10.0):
             fault.detail = 'no goal running within 10 s'
-            return False
-        return True
+            return None
+        return goals.active
 
     def _fault_goal_cancel(self, fault: Fault) -> None:
-        if not self._goal_running(fault):
+        running = self._goal_running(fault)
+        if running is None:
             return
-        future = self.loop.goals.active.cancel_goal_async()
+        future = running.cancel_goal_async()
         answered = self.loop.wait(future.done, 10.0)
         fault.injected = True
-        fault.expected = answered and len(future.result().goals_canceling) == 1
+        response = future.result() if answered else None
+        fault.expected = response is not None and len(response.goals_canceling) == 1
         fault.detail = 'cancel ' + ('accepted' if fault.expected else 'not accepted')
 
     def _fault_goal_preempt(self, fault: Fault) -> None:
         goals = self.loop.goals
-        if not self._goal_running(fault):
+        before = self._goal_running(fault)
+        if before is None:
             return
-        before = goals.active
         answers: List[bool] = []
         goals.send(answers.append)
         fault.injected = True

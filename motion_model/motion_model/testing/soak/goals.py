@@ -12,6 +12,8 @@ from typing import Any, Callable, Dict, List
 from action_msgs.msg import GoalStatus
 from motion_model.testing.soak.watcher import Watcher
 import numpy as np
+from rclpy.action.client import ClientGoalHandle
+from rclpy.task import Future
 
 __all__ = ['Goals', 'GOAL_GAP_S', 'GOAL_CYCLES']
 
@@ -29,7 +31,7 @@ class Goals:
     def __init__(self, watcher: Watcher, rng: np.random.Generator) -> None:
         self.watcher = watcher
         self.rng = rng
-        self.active: Any = None         # the running goal's handle
+        self.active: ClientGoalHandle | None = None     # the running goal's handle
         self.sending = 0                # goals sent, not yet answered
         self.next_send = 0.0
         self.accepted_s = 0.0           # when the running goal was accepted
@@ -53,19 +55,19 @@ class Goals:
                                                                             cycles=cycles))
         future.add_done_callback(lambda done: self._on_response(done, answered))
 
-    def _on_response(self, future: Any, answered: Callable[[bool], None]) -> None:
+    def _on_response(self, future: Future, answered: Callable[[bool], None]) -> None:
         self.sending = max(0, self.sending - 1)
-        handle = future.result()
+        handle: ClientGoalHandle | None = future.result()
         accepted = handle is not None and handle.accepted
-        if not accepted:
+        if handle is None or not accepted:
             self.stats['rejected'] += 1
             self.next_send = self.watcher.clock() + GOAL_GAP_S
         else:
             self.stats['accepted'] += 1
-            self.active = handle
+            self.active = accepted_handle = handle
             self.accepted_s = self.watcher.clock()
             handle.get_result_async().add_done_callback(
-                lambda done: self._on_result(handle, done))
+                lambda done: self._on_result(accepted_handle, done))
         answered(accepted)
 
     def lost(self) -> None:
@@ -75,16 +77,16 @@ class Goals:
         self.next_send = self.watcher.clock() + GOAL_GAP_S
 
     @staticmethod
-    def ended(handle: Any) -> bool:
+    def ended(handle: ClientGoalHandle) -> bool:
         """Tell whether a goal has ended: succeeded, aborted or canceled."""
         return handle.status in _ENDINGS
 
     @staticmethod
-    def succeeded(handle: Any) -> bool:
+    def succeeded(handle: ClientGoalHandle) -> bool:
         """Tell whether a goal has succeeded."""
         return handle.status == GoalStatus.STATUS_SUCCEEDED
 
-    def _on_result(self, handle: Any, future: Any) -> None:
+    def _on_result(self, handle: ClientGoalHandle, future: Future) -> None:
         wrapped = future.result()
         status = _ENDINGS.get(wrapped.status if wrapped is not None else -1, 'unknown')
         if status in self.stats:

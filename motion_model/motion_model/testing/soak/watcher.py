@@ -25,6 +25,7 @@ from motion_model_interfaces.msg import PhaseEvent, WorldEvent
 from motion_model_interfaces.srv import LoadModel
 import rclpy
 from rclpy.action import ActionClient
+from rclpy.client import Client
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.qos import qos_profile_sensor_data
 from trajectory_msgs.msg import JointTrajectory, MultiDOFJointTrajectory
@@ -86,9 +87,10 @@ class Watcher:
                                  qos_profile_sensor_data, raw=True)
         self._target_pub = node.create_publisher(PointStamped, 'target', RELIABLE)
         self._error_pub = node.create_publisher(Vector3Stamped, 'tracking_error', RELIABLE)
-        self.action = ActionClient(node, ExecuteTask, '/trajectory_server/execute_task')
+        self.action: ActionClient = ActionClient(node, ExecuteTask,
+                                                 '/trajectory_server/execute_task')
         self.goal_type = ExecuteTask.Goal
-        self._load_model = node.create_client(LoadModel, '/trajectory_server/load_model')
+        self._load_model: Client = node.create_client(LoadModel, '/trajectory_server/load_model')
 
     def spin(self, seconds: float = 0.02) -> None:
         """Handle what arrived, for at most `seconds`."""
@@ -129,7 +131,7 @@ class Watcher:
                 and node.count_subscribers('target') >= 1             # server
                 and node.count_subscribers('phase') >= 2)             # world, this node
 
-    def _on_phase(self, msg: Any) -> None:
+    def _on_phase(self, msg: PhaseEvent) -> None:
         start = msg.kind == PhaseEvent.START
         self.phase_running = start
         self.last_mark = self.clock()
@@ -138,7 +140,7 @@ class Watcher:
             if msg.reason in self._cycle_reasons:
                 self.cycles.append(self.clock())
 
-    def _on_event(self, msg: Any) -> None:
+    def _on_event(self, msg: WorldEvent) -> None:
         if msg.name in self.counts:
             self.counts[msg.name] += 1
         if msg.name == 'catch':
@@ -146,10 +148,10 @@ class Watcher:
         elif msg.name == 'toss':
             self.tosses.append(self.clock())
 
-    def _on_ee_pose(self, data: Any) -> None:
+    def _on_ee_pose(self, data: bytes) -> None:
         self.ee_poses += 1
 
-    def _on_tracker_pose(self, data: Any) -> None:
+    def _on_tracker_pose(self, data: bytes) -> None:
         self.tracker_poses += 1
         if self.tracker_waiting:
             now = self.clock()
@@ -157,7 +159,7 @@ class Watcher:
                 fault.resume_tracker_s = now - fault.ended_s
                 self.tracker_waiting.remove(fault)
 
-    def _on_trajectory(self, msg: Any) -> None:
+    def _on_trajectory(self, msg: JointTrajectory) -> None:
         self.limits['messages'] += 1
         self.limits['points'] += len(msg.points)
         points, text = beyond_limits(msg, self.kinematics)
@@ -175,7 +177,7 @@ class Watcher:
             if peaks[0] > SPLINE_TOLERANCE_RAD or peaks[1] > 1.0 + SPLINE_TOLERANCE_RATIO:
                 limits['interpolated_beyond_messages'] += 1
 
-    def _on_hand_trajectory(self, msg: Any) -> None:
+    def _on_hand_trajectory(self, msg: MultiDOFJointTrajectory) -> None:
         self.limits['hand_messages'] += 1
         points, text = hand_beyond_limits(msg, *self.hand_limits)
         if points:
