@@ -11,7 +11,6 @@ from __future__ import annotations
 
 from collections.abc import Callable
 import pathlib
-from typing import Any
 
 from motion_model import robot
 from motion_model.nodes._common import Param
@@ -96,7 +95,7 @@ class RobotDescription:
                 f'publish the URDF on {self._node.resolve_topic_name(TOPIC)} '
                 '(std_msgs/String, transient local, as robot_state_publisher does)')
 
-    def _on_topic(self, msg: Any) -> None:
+    def _on_topic(self, msg: String) -> None:
         first = self.text is None
         if not first or not msg.data.strip():
             return
