@@ -20,7 +20,7 @@ import inspect
 import pathlib
 import sys
 import time
-from typing import Any, Callable, Dict, List, Mapping, Optional, Sequence
+from typing import Any, Callable, Dict, List, Mapping, Sequence
 
 from motion_model.core import TaskModel
 from motion_model.core.segmentation import TaskSpec
@@ -35,6 +35,7 @@ from motion_model.nodes.juggling_world import JugglingWorldNode
 from motion_model.nodes.reaching_world import ReachingWorldNode
 from motion_model.nodes.trajectory_server import TrajectoryServerNode
 import rclpy
+from rclpy.clock import ROSClock
 from rclpy.event_handler import EventHandler
 from rclpy.executors import ShutdownException, SingleThreadedExecutor, TimeoutException
 from rclpy.node import Node
@@ -60,7 +61,7 @@ class LockstepError(Exception):
 
 
 def node_parameters(name: str, config_dir: pathlib.Path,
-                    overrides: Optional[Mapping[str, Any]] = None) -> List[Any]:
+                    overrides: Mapping[str, Any] | None = None) -> List[Any]:
     """Return node `name`'s parameters: its config YAML, then `overrides`, sim time on.
 
     Parameters
@@ -110,7 +111,8 @@ class _Direct:
         self._timers: List[Any] = []
         self._subscriptions: List[Any] = []
         for node in nodes:
-            self._timers += [t for t in node.timers if _arguments(t.callback) == 0]
+            self._timers += [t for t in node.timers
+                             if t.callback is not None and _arguments(t.callback) == 0]
             self._subscriptions += [s for s in node.subscriptions
                                     if _arguments(s.callback) == 1]
 
@@ -129,6 +131,13 @@ class _Direct:
                 ran += 1
                 _settle(subscription.callback(taken[0]), subscription)
         return ran
+
+
+def _ros_clock(node: Node) -> ROSClock:
+    """Return the node's clock, whose ROS time the loop overrides."""
+    clock = node.get_clock()
+    assert isinstance(clock, ROSClock)      # a Node's clock is always one (rclpy's Node)
+    return clock
 
 
 def _arguments(callback: Callable[..., Any]) -> int:
@@ -190,7 +199,7 @@ class LockstepLoop:
             self.nodes.append(self._monitor_node)
             self.recorder = Recorder(self._monitor_node, mode,
                                      needs_ball=world == 'juggling_world')
-            self._clocks = [self._monitor_node.get_clock()]
+            self._clocks = [_ros_clock(self._monitor_node)]
             for name in (world, *NODES[1:]):
                 # No parameter services: nobody outside sets them, and each of their six
                 # services would be one more entity in every wait set of the drain.
@@ -198,7 +207,7 @@ class LockstepLoop:
                                      parameter_overrides=node_parameters(
                                          name, config_dir, overrides.get(name)))
                 self.nodes.append(node)
-                self._clocks.append(node.get_clock())
+                self._clocks.append(_ros_clock(node))
             for node in self.nodes:
                 self._dropped.append((node, _drop_qos_event_handlers(node)))
             for node in (self._clock_node, *self.nodes):
@@ -329,7 +338,7 @@ class LockstepLoop:
         self.context.try_shutdown()
 
 
-def parse_args(argv: Optional[Sequence[str]]) -> argparse.Namespace:
+def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     """Return the options of ``juggling_sim``."""
     parser = argparse.ArgumentParser(
         prog='juggling_sim', description='Run the simulated juggling loop in lockstep (one '
@@ -347,7 +356,7 @@ def parse_args(argv: Optional[Sequence[str]]) -> argparse.Namespace:
     return parser.parse_args(argv)
 
 
-def main(argv: Optional[Sequence[str]] = None) -> int:
+def main(argv: Sequence[str] | None = None) -> int:
     """Console script ``juggling_sim``: a lockstep run with a model; print its summary."""
     args = parse_args(sys.argv[1:] if argv is None else argv)
     overrides = loop_config.loop_overrides(pathlib.Path(args.model), args.seed, args.task,

@@ -23,7 +23,7 @@ from __future__ import annotations
 
 import math
 import pathlib
-from typing import Any, Dict, List, NamedTuple, Optional, Sequence
+from typing import Any, Dict, List, NamedTuple, Sequence
 
 from motion_model.core.retarget import Retarget
 from motion_model.core.segmentation import TaskSpec
@@ -44,7 +44,7 @@ def is_reaching_task(spec: TaskSpec) -> bool:
 
 
 def reaching_world_parameters(world: Dict[str, Any], server: Dict[str, Any],
-                              retarget: Optional[Retarget]) -> Dict[str, Any]:
+                              retarget: Retarget | None) -> Dict[str, Any]:
     """Return the world's and the server's overrides for a (retargeted) reaching task.
 
     The target box and the jumps scale with a retargeting; the server's workspace is the box
@@ -69,7 +69,7 @@ def reaching_world_parameters(world: Dict[str, Any], server: Dict[str, Any],
 class ReachResult(NamedTuple):
     """One reach of the run."""
 
-    index: int
+    number: int                   # 1, 2, ... (a field 'index' would hide tuple.index)
     jumped: bool
     end_error_m: float            # the hand at the hold's end from the final target
     end_speed: float              # [m/s] when the reach phase ended
@@ -91,7 +91,7 @@ def _speeds(times: np.ndarray, positions: np.ndarray) -> np.ndarray:
     return np.linalg.norm(np.gradient(positions, times, axis=0), axis=1)
 
 
-def reach_results(trials: Sequence[Any], retarget: Optional[Retarget] = None,
+def reach_results(trials: Sequence[Any], retarget: Retarget | None = None,
                   style: ReachStyle = ReachStyle()) -> List[ReachResult]:
     """Return a :class:`ReachResult` per finished reach of ``reaching_world``'s trials."""
     results = []
@@ -133,7 +133,7 @@ def demonstrated_peak_speeds(demos: Sequence[Any]) -> np.ndarray:
 
 def reach_line(r: ReachResult, total: int) -> str:
     """Return the printed line of one reach."""
-    line = (f'reach {r.index:2d}/{total}: end error {1e3 * r.end_error_m:.1f} mm, peak '
+    line = (f'reach {r.number:2d}/{total}: end error {1e3 * r.end_error_m:.1f} mm, peak '
             f'{r.peak_speed:.2f} m/s; at the reach phase end {1e3 * r.pass_error_m:.1f} mm '
             f'off, at {r.end_speed:.2f} m/s')
     if r.jumped:

@@ -15,7 +15,7 @@ import html
 import math
 import os
 import pathlib
-from typing import Any, Dict, List, Optional, Sequence, Tuple
+from typing import Any, Dict, List, Sequence, Tuple
 
 import matplotlib
 matplotlib.use('Agg')
@@ -43,14 +43,14 @@ def _same_path(a: str, b: str) -> bool:
 
 
 def _recording(result: TrainingResult, source: str
-               ) -> Tuple[Optional[Recording], Sequence[Segment]]:
+               ) -> Tuple[Recording | None, Sequence[Segment]]:
     for recording, segments in zip(result.recordings, result.segments):
         if _same_path(recording.source, source):
             return recording, segments
     return None, ()
 
 
-def _errors(summary: Optional[Dict[str, Any]]) -> str:
+def _errors(summary: Dict[str, Any] | None) -> str:
     if not summary:
         return '-'
     if summary.get('median_ms') is None:
@@ -80,7 +80,7 @@ def _cycle(labelled: Sequence[Dict[str, Any]]) -> List[Dict[str, Any]]:
 
 
 def _found_end(segments: Sequence[Segment], phase: str, start_s: float,
-               end_s: float) -> Optional[float]:
+               end_s: float) -> float | None:
     best, overlap = None, 0.0
     for segment in segments:
         if segment.phase != phase:
@@ -127,8 +127,8 @@ def _draw(ax: Any, criterion: Criterion, signals: Signals, phase_variables: Tupl
         else:
             since = at >= start_s
             peak = np.maximum.accumulate(np.where(since, speed, 0.0))
-            level = np.array([criterion.level(p) for p in peak])
-            ax.plot(at[since], level[since], color='#d62728', lw=1, ls='--')
+            levels = np.array([criterion.level(p) for p in peak])
+            ax.plot(at[since], levels[since], color='#d62728', lw=1, ls='--')
         return f'speed ({"".join(criterion.components or phase_variables)}) [m/s]'
     if isinstance(criterion, PositionReached):
         points = np.full((t.size, 3), math.nan)
@@ -246,15 +246,15 @@ def learned_section(result: TrainingResult, out: pathlib.Path, dpi: int,
     for name, rule in learned['phases'].items():
         ranges = ', '.join(f'{html.escape(k)} {v[0]:g}..{v[1]:g}'
                            for k, v in rule.get('ranges', {}).items())
-        segments = ', '.join(f'{html.escape(r)}: {c["accepted"]} accepted, {c["rejected"]} '
-                             'rejected' for r, c in rule.get('segments', {}).items())
+        counts = ', '.join(f'{html.escape(r)}: {c["accepted"]} accepted, {c["rejected"]} '
+                           'rejected' for r, c in rule.get('segments', {}).items())
         tried = ', '.join(f'{html.escape(t["candidate"])} {t["left_out_error_ms"]:.0f}'
                           for t in sorted(rule.get('tried', []),
                                           key=lambda t: t['left_out_error_ms']))
         rows.append([html.escape(name), html.escape(rule['rule']),
                      f'{rule["min_duration_s"]:g}', ranges or '-',
                      _errors(rule.get('labelled')), _errors(rule.get('left_out')),
-                     _errors(rule.get('unlabelled')), segments or '-', tried])
+                     _errors(rule.get('unlabelled')), counts or '-', tried])
     recording, segments = _recording(result, learned['recording'])
     images: List[pathlib.Path] = []
     if recording is not None and learned['labelled']:

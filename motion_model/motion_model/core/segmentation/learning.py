@@ -36,7 +36,7 @@ import copy
 from dataclasses import dataclass, field
 import math
 import time
-from typing import Any, Dict, List, Mapping, Optional, Sequence, Tuple
+from typing import Any, Dict, List, Mapping, Sequence, Tuple
 
 from motion_model.core.segmentation.errors import SampleError, TaskSpecError
 from motion_model.core.segmentation.filter import CausalDifferentiator
@@ -207,7 +207,7 @@ class Instance:
     start: int
     end: int
     horizon: int
-    cycle: Optional[int] = None
+    cycle: int | None = None
 
 
 def instances_from_labels(labels: Labels, times: ArrayLike) -> List[Instance]:
@@ -231,7 +231,8 @@ def _first_true(condition: BoolArray) -> IntArray:
     """Index of the first True along axis 0 of (L, P), or L where there is none."""
     found = condition.any(axis=0)
     first = np.argmax(condition, axis=0)
-    return np.where(found, first, condition.shape[0]).astype(np.int64)
+    index: IntArray = np.where(found, first, condition.shape[0]).astype(np.int64)
+    return index
 
 
 class _Window:
@@ -241,7 +242,7 @@ class _Window:
         self.signals = signals
         self.start = instance.start
         self.samples = np.arange(instance.start + 1, instance.horizon + 1)
-        self.elapsed = signals.times[self.samples] - signals.times[instance.start]
+        self.elapsed: FloatArray = signals.times[self.samples] - signals.times[instance.start]
         self.ready = signals.ready[self.samples]
 
     def debounced(self, min_duration: FloatArray) -> BoolArray:
@@ -697,7 +698,7 @@ class _Search:
                loo_errors: IntArray) -> CandidateResult:
         rounded = {name: _round(value, *ranges.get(name, (value, value)))
                    for name, value in point.items()}
-        numbers: Dict[str, Optional[float]] = {
+        numbers: Dict[str, float | None] = {
             name: value for name, value in rounded.items() if name != 'min_duration_s'}
         raw = self.candidate.raw(self.names, numbers)
         criterion = build_criterion(self.candidate, self.names, numbers, self.phase.name,
@@ -852,7 +853,7 @@ class BoundaryScore:
     valid: bool
     start_ms: float
     end_ms: float
-    cycle: Optional[int] = None
+    cycle: int | None = None
 
     @property
     def missed(self) -> bool:
