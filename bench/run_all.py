@@ -4,8 +4,10 @@ Each module exposes ``run()`` returning rows ``(group, name, value, unit, target
 (see ``benchlib.Row``).  The table is followed by the machine it ran on; the same figures are
 written as JSON to ``bench/results.json`` (or ``--json PATH``), and, on a full run (no
 ``-k``), as Markdown into the results section of ``docs/benchmarks.md`` (or ``--docs PATH``),
-between its two ``RESULTS_BEGIN`` / ``RESULTS_END`` marker lines; the rest of that page is
-hand-written and left alone.  Exit status: 1 if a module failed (or, with ``--strict``, if a
+between its two ``RESULTS_BEGIN`` / ``RESULTS_END`` marker lines (the rest of that page is
+hand-written and left alone), and as the record ``docs/results/bench.json`` (stamped with the
+commit, the machine and the load: :mod:`motion_model.testing.records`), which the README and
+docs/ quote the figures from.  Exit status: 1 if a module failed (or, with ``--strict``, if a
 target was missed), else 0.
 """
 
@@ -13,9 +15,8 @@ import argparse
 import datetime
 import importlib.util
 import json
-import os
 import pathlib
-import platform
+import re
 import sys
 import time
 import traceback
@@ -30,27 +31,23 @@ RESULTS_END = '<!-- end of results -->'
 sys.path.insert(0, str(HERE))
 
 from benchlib import Row, target_met  # noqa: E402
+from motion_model.testing import records  # noqa: E402
+
+#: The record the README and docs/ quote the bench's figures from (a full run writes it).
+RECORD = HERE.parent / 'docs' / 'results' / 'bench.json'
+#: What the bench measures: a commit to these makes the record stale (``make docs`` warns).
+MEASURES = ('motion_model/motion_model', 'bench')
 
 
-def machine() -> dict[str, Any]:
-    """Describe the machine: CPU model, cores, Python and numpy versions."""
-    cpu = platform.processor() or platform.machine()
-    try:
-        with open('/proc/cpuinfo', encoding='utf-8') as info:
-            for line in info:
-                if line.startswith('model name'):
-                    cpu = line.split(':', 1)[1].strip()
-                    break
-    except OSError:
-        pass  # not Linux: keep the platform's name
-    import numpy
-    return {
-        'cpu': cpu,
-        'cores': os.cpu_count(),
-        'python': platform.python_version(),
-        'numpy': numpy.__version__,
-        'system': f'{platform.system()} {platform.release()}',
-    }
+def figure_key(row: Row) -> str:
+    """Return the key a page quotes a row's figure by: its group and name, slugged."""
+    return re.sub(r'[^a-z0-9]+', '-', f'{row.group} {row.name}'.lower()).strip('-')
+
+
+def figure_text(row: Row) -> str:
+    """Return a row's figure as a page quotes it: the value as the table shows it, its unit."""
+    unit = '' if row.unit in ('', '-') else row.unit
+    return f'{_value(row.value)} {unit}'.rstrip()
 
 
 def discover(pattern: Optional[str]) -> list[pathlib.Path]:
@@ -165,7 +162,7 @@ def main(argv: Optional[list[str]] = None) -> int:
             continue
         rows += module_rows
         timings[path.stem] = seconds
-    info = machine()
+    info = records.machine()
     print(table(rows))
     print()
     print(f"machine: {info['cpu']}, {info['cores']} cores, {info['system']}, Python "
@@ -191,6 +188,14 @@ def main(argv: Optional[list[str]] = None) -> int:
     if page is not None:
         write_docs(page, markdown(rows, info, created, timings, failures))
         print(f'wrote the figures into {page}', file=sys.stderr)
+    if args.pattern is None and not failures:
+        keys = [figure_key(row) for row in rows]
+        twice = sorted({key for key in keys if keys.count(key) > 1})
+        if twice:
+            raise SystemExit(f'bench rows with the same figure key: {", ".join(twice)}')
+        records.write(RECORD, HERE.parent, 'make bench', MEASURES,
+                      {figure_key(row): figure_text(row) for row in rows}, document)
+        print(f'wrote the record {RECORD.relative_to(HERE.parent)}', file=sys.stderr)
     if failures or (args.strict and missed):
         return 1
     return 0

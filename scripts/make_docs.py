@@ -16,9 +16,12 @@ Generated, never edited by hand:
   ``motion_model.core.segmentation.spec``, and the annotated example task file.
 - ``docs/cli.md``: ``motion-model --help`` and each subcommand's, from its argument parser.
 
+It also warns about the records in ``docs/results/`` (the figures the pages quote) whose code
+has changed since they were measured, by commit (:func:`motion_model.testing.records.stale`).
+
 Usage::
 
-    python scripts/make_docs.py                  # write docs/
+    python scripts/make_docs.py                  # write docs/; warn about stale records
     python scripts/make_docs.py --check          # exit 1 when docs/ differs from the code
     python scripts/make_docs.py --out DIR --endpoints ENDPOINTS.json   # what the test runs
 """
@@ -664,7 +667,25 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 1 if problems else 0
     write(pages, args.out)
     print(f'wrote {len(pages)} pages to {args.out}')
+    warn_stale_records()
     return 0
+
+
+def warn_stale_records() -> None:
+    """Say which records in docs/results/ measured code that has changed since (by commit)."""
+    from motion_model.testing import records
+    for path in sorted((DOCS / 'results').glob('*.json')):
+        try:
+            record = records.read(path)
+            behind = records.stale(record, REPO)
+        except records.RecordError as error:
+            print(f'warning: {error}', file=sys.stderr)
+            continue
+        if behind:
+            print(f'warning: docs/results/{path.name} measured commit {record["commit"][:10]}'
+                  f'{" with changes not committed" if record.get("dirty") else ""}; '
+                  f'{behind} commit(s) to what it measures since: re-run '
+                  f'`{record["command"]}`', file=sys.stderr)
 
 
 if __name__ == '__main__':

@@ -174,7 +174,7 @@ def test_bench_writer_replaces_only_the_results_section(tmp_path):
     page.write_text(original, encoding='utf-8')
     rows = [Row('speed', 'fit | twice', 1.5, 'ms', '< 2'),
             Row('size', 'file', 120.0, 'kB', '< 100')]
-    section = run_all.markdown(rows, run_all.machine(), '2026-01-02T03:04:05+00:00',
+    section = run_all.markdown(rows, run_all.records.machine(), '2026-01-02T03:04:05+00:00',
                                {'bench_core': 1.0}, [])
     run_all.write_docs(page, section)
     written = page.read_text(encoding='utf-8')

@@ -4,8 +4,8 @@ Every subcommand is one ``(name, register)`` pair of :data:`SUBCOMMANDS`, import
 ``register(subparsers)`` adds its parser and sets ``func`` (``func(args) -> int``) as the parser
 default. fit, generate and inspect (CSV demonstrations and model files) are here; train is
 :mod:`motion_model.cli.train`, learn-segmentation :mod:`motion_model.cli.learn_segmentation`,
-demo :mod:`motion_model.demo.run`, soak
-:mod:`motion_model.testing.soak.run`. User errors (a bad file, a bad option) print one line
+demo :mod:`motion_model.demo.run`, soak :mod:`motion_model.testing.soak.run`, record
+:mod:`motion_model.testing.record_runs`. User errors (a bad file, a bad option) print one line
 ``motion-model <command>: error: ...`` and exit with status 1; no traceback.
 """
 
@@ -23,6 +23,7 @@ from motion_model.cli.arguments import ridge_argument
 from motion_model.core import ModelError, PhaseModel, TaskModel, Trajectory
 from motion_model.core.regression import RIDGE_METHODS
 from motion_model.demo import run as demo
+from motion_model.testing import record_runs, records
 from motion_model.testing.soak import run as soak
 import numpy as np
 from numpy.typing import NDArray
@@ -41,7 +42,7 @@ class CliError(Exception):
 
 #: Exception types printed as one-line errors instead of a traceback.
 USER_ERRORS = (CliError, ModelError, OSError, calibrate.CalibrationInputError,
-               retarget.RetargetInputError)
+               retarget.RetargetInputError, records.RecordError)
 
 
 # -- CSV input ------------------------------------------------------------------------------
@@ -442,6 +443,7 @@ SUBCOMMANDS: list[tuple[str, Register]] = [
     ('calibrate', calibrate.register_cli),
     ('demo', demo.COMMAND.register),
     ('soak', soak.COMMAND.register),
+    ('record', record_runs.register_cli),
 ]
 
 

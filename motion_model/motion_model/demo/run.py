@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import json
 import os
 import pathlib
 import signal
@@ -514,17 +515,23 @@ def run_loop(args: argparse.Namespace, out: pathlib.Path, model_path: pathlib.Pa
                                       phase_order=phase_order)
         print(f'wrote {png} and {gif} ({frames} frames, {gif.stat().st_size / 1e3:.0f} kB) in '
               f'{time.monotonic() - t_pictures:.1f} s')
-    for line in _targets(spec, model_path, demos, templates, metrics, summary, args.cycles):
+    targets, target_text = _targets(spec, model_path, demos, templates, metrics, summary,
+                                    args.cycles)
+    for line in target_text:
         print(line)
-    print(_joint_speed_line(log, args.robot))
+    peak = _joint_speed(log, args.robot)
+    print(_joint_speed_line(peak))
     # In trajectory mode the desired path is a plan, not a stream: only the hand's gaps count.
     gaps = longest_gaps(log, ('setpoint', 'ee') if args.mode == 'stream' else ('ee',))
     print('longest gap between samples: ' + ', '.join(
         f'{name} {gap * 1e3:.0f} ms' for name, gap in gaps.items()))
+    load = os.getloadavg()[0]
     if cpu and all(v is not None for v in cpu.values()):
         print('cpu time: ' + ', '.join(f'{name} {value:.1f} s' for name, value in cpu.items())
               + f' (run {run_time:.1f} s on {os.cpu_count()} cores; load average '
-              f'{os.getloadavg()[0]:.1f})')
+              f'{load:.1f})')
+    _save_summary(out / 'demo_summary.json', args, summary, targets, peak, gaps, cpu,
+                  run_time, load, result)
     status = 'success' if result.success else 'FAILED'
     print(f'server: {status}: {result.message}; {result.cycles_completed} cycles completed; '
           f'run {run_time:.1f} s, total {time.monotonic() - started:.1f} s')
@@ -537,18 +544,64 @@ def run_loop(args: argparse.Namespace, out: pathlib.Path, model_path: pathlib.Pa
     return 0
 
 
-def _joint_speed_line(log: Any, robot: str) -> str:
-    """Say how close the arm's joints came to their speed limits, from its joint_states."""
+def _joint_speed(log: Any, robot: str) -> Optional[Dict[str, Any]]:
+    """Return the joint that came closest to its speed limit in the arm's joint_states.
+
+    None without joint_states of the arm.  Else ``joint``, ``speed`` [rad/s], ``limit``
+    [rad/s] and ``ratio`` (speed over the URDF's limit).
+    """
     kinematics = loop_config.arm_kinematics(robot)
     times, q = log.joints.times, log.joints.values
     if times.size < 3 or q.shape[1] != kinematics.size:
-        return 'joint speeds: not measured (no joint_states of the arm)'
+        return None
     speed = np.abs(np.gradient(q, times, axis=0))
     ratio = speed / kinematics.limits.velocity
     k, j = np.unravel_index(int(np.argmax(ratio)), ratio.shape)
-    return (f'joint speeds: at most {ratio[k, j]:.2f} of the URDF limits ('
-            f'{kinematics.joint_names[j]} {speed[k, j]:.3g} rad/s, limit '
-            f'{kinematics.limits.velocity[j]:.4g} rad/s), from the joint_states of the arm')
+    return {'joint': kinematics.joint_names[j], 'speed': float(speed[k, j]),
+            'limit': float(kinematics.limits.velocity[j]), 'ratio': float(ratio[k, j])}
+
+
+def _joint_speed_line(peak: Optional[Dict[str, Any]]) -> str:
+    """Say how close the arm's joints came to their speed limits, from its joint_states."""
+    if peak is None:
+        return 'joint speeds: not measured (no joint_states of the arm)'
+    return (f'joint speeds: at most {peak["ratio"]:.2f} of the URDF limits ('
+            f'{peak["joint"]} {peak["speed"]:.3g} rad/s, limit {peak["limit"]:.4g} rad/s), '
+            'from the joint_states of the arm')
+
+
+def _save_summary(path: pathlib.Path, args: argparse.Namespace, summary: Any, targets: Any,
+                  peak: Optional[Dict[str, Any]], gaps: Dict[str, float],
+                  cpu: Dict[str, Any], run_time: float, load: float, result: Any) -> None:
+    """Write the run's figures as JSON (what ``motion-model record`` collects from runs).
+
+    The same numbers the summary prints, unrounded, in SI units (m, s, m/s).
+    """
+    def number(value: Any) -> Any:
+        value = float(value)
+        return value if np.isfinite(value) else None
+
+    document = {
+        'robot': args.robot, 'mode': args.mode, 'lockstep': bool(args.lockstep),
+        'seed': args.seed, 'cycles': summary.cycles, 'catches': summary.catches,
+        'tosses': summary.tosses, 'drops': summary.drops, 'replans': summary.replans,
+        'refused_phases': len(summary.refusals),
+        'tracking_rms': number(summary.tracking_rms),
+        'shape_distance': number(summary.shape_distance),
+        'targets': None if targets is None else {
+            'release_error': number(targets.release.error),
+            'release_met': bool(targets.release.met),
+            'catch_inside': targets.catch.inside, 'catch_met': bool(targets.catch.met),
+            'shape_ratio': number(targets.shape.ratio), 'shape_met': bool(targets.shape.met),
+            'met': int(targets.release.met) + int(targets.catch.met) + int(targets.shape.met)},
+        'joint_speed': peak,
+        'longest_gaps': {name: number(gap) for name, gap in gaps.items()},
+        'cpu_seconds': {name: None if value is None else number(value)
+                        for name, value in (cpu or {}).items()},
+        'run_time': number(run_time), 'load_average': round(load, 2),
+        'success': bool(result.success),
+    }
+    path.write_text(json.dumps(document, indent=1) + '\n', encoding='utf-8')
 
 
 def _chain(robot: str, arm: Dict[str, Any]) -> Any:
@@ -566,8 +619,11 @@ def _end_radius(spec: TaskSpec, phase: str) -> Optional[float]:
 
 def _targets(spec: TaskSpec, model_path: pathlib.Path, demos: Dict[str, Any],
              templates: Dict[str, ShapeTemplate], metrics: Sequence[Any], summary: Any,
-             cycles: int) -> List[str]:
-    """Return the lines of the quality targets (release speed, catch x, shape distance)."""
+             cycles: int) -> Tuple[Any, List[str]]:
+    """Return the quality targets (release speed, catch x, shape distance) and their lines.
+
+    The targets are None, and the one line says why, when they cannot be measured.
+    """
     toss = spec.phases[0].name
     catch = next((p.name for p in spec.phases for c in p.criteria('event')
                   if c.name == 'catch'), None)
@@ -575,14 +631,15 @@ def _targets(spec: TaskSpec, model_path: pathlib.Path, demos: Dict[str, Any],
         # What the server imposes on the toss's end: the plan's release velocity.
         planned = TaskExecutor(TaskModel.load(model_path), spec).final_velocity(toss)
     except (ModelError, ExecutionError) as error:
-        return [f'targets: not measured: {error}']
+        return None, [f'targets: not measured: {error}']
     if catch is None or not demos.get(catch):
-        return ['targets: not measured: no catch demonstrations (a phase ending on the '
-                "world's catch event)"]
+        return None, ['targets: not measured: no catch demonstrations (a phase ending on the '
+                      "world's catch event)"]
     own = [d for template in templates.values() for d in template.own_distances]
-    return target_lines(quality_targets(
+    targets = quality_targets(
         metrics, cycles, planned, demonstrated_catch_range(demos[catch]),
-        summary.shape_distance, sum(own) / len(own) if own else float('nan')))
+        summary.shape_distance, sum(own) / len(own) if own else float('nan'))
+    return targets, target_lines(targets)
 
 
 def run(args: argparse.Namespace) -> int:

@@ -69,7 +69,9 @@ def _check_targets(trained, model_path, log):
     assert templates['down'].end_radius == 0.01 and templates['toss'].end_radius is None
     metrics = cycle_metrics(log, 'toss', templates)
     summary = summarize(log, metrics, CYCLES)
-    release, catch, shape = _targets(spec, model_path, demos, templates, metrics, summary, CYCLES)
+    targets, (release, catch, shape) = _targets(spec, model_path, demos, templates, metrics,
+                                                summary, CYCLES)
+    assert targets is not None and targets.release.met == release.endswith(': met')
     speeds = [np.linalg.norm(e.velocity) for e in log.events if e.name == 'toss']
     # The model file's record of what the executor imposes on the toss (x and z).
     imposed = trained.task_model.extra['constraints']['toss']['final_velocity']

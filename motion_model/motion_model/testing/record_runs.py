@@ -1,0 +1,143 @@
+"""``motion-model record``: run the demo several times and write the record of its figures.
+
+::
+
+    motion-model record docs/results/demo_planar.json --runs 3 --hogs 4
+    motion-model record docs/results/demo_panda.json --runs 3 --demo '--robot panda'
+
+Each run is ``motion-model demo OPTIONS --out TMP/run<k> --no-pictures`` in a process of its own,
+started from the checkout (``--root``, default the working directory); ``--hogs N`` runs N
+CPU-bound processes (``python3 -c 'while True: pass'``) beside every run, the load a quoted
+figure must hold under. The runs' ``demo_summary.json`` files are the record's data, and its
+figures the spread over the runs, as the README quotes them (:func:`figures`). A run that
+fails is recorded as failed, never left out.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import pathlib
+import shlex
+import subprocess
+import sys
+import tempfile
+from typing import Any, Sequence
+
+from motion_model.testing import records
+
+__all__ = ['figures', 'register_cli', 'run']
+
+#: What a demo's figures depend on: a commit to these makes a record of runs stale.
+MEASURES = ('motion_model/motion_model', 'motion_model/config', 'motion_model/urdf',
+            'data')
+
+
+def figures(runs: Sequence[dict[str, Any]]) -> dict[str, str]:
+    """Return the quoted figures of some demo runs: their spread, as a page writes it.
+
+    ``runs`` are the runs' ``demo_summary.json`` documents (a failed run: ``{'failed': why}``).
+    """
+    done = [r for r in runs if 'failed' not in r]
+    out = {'runs': str(len(runs)), 'failed-runs': str(len(runs) - len(done))}
+    if not done:
+        return out
+    catches = sorted({f'{r["catches"]}/{r["cycles"]}' for r in done})
+    out['catches'] = (f'{catches[0]} in each' if len(catches) == 1 and len(done) > 1
+                      else catches[0] if len(catches) == 1
+                      else ', '.join(f'{r["catches"]}/{r["cycles"]}' for r in done))
+    if all(r['targets'] is not None for r in done):
+        met = sorted({r['targets']['met'] for r in done})
+        out['targets'] = (f'{met[0]}/3 met' + (' in each' if len(done) > 1 else '')
+                          if len(met) == 1 else f'{met[0]}-{met[-1]}/3 met')
+        out['release-error'] = records.span(
+            [100.0 * r['targets']['release_error'] for r in done], 1, '%')
+        out['shape-ratio'] = records.span([r['targets']['shape_ratio'] for r in done], 2)
+    out['tracking-rms'] = records.span([1e3 * r['tracking_rms'] for r in done], 1, 'mm')
+    out['shape'] = records.span([1e3 * r['shape_distance'] for r in done], 1, 'mm')
+    out['refused-phases'] = records.span([r['refused_phases'] for r in done], 0)
+    out['load'] = records.span([r['load_average'] for r in done], 1)
+    out['run-time'] = records.span([r['run_time'] for r in done], 0, 's')
+    if all(r['joint_speed'] for r in done):
+        out['joint-speed-ratio'] = records.span([r['joint_speed']['ratio'] for r in done], 2)
+    gaps = [r['longest_gaps'].get('ee') for r in done]
+    if all(g is not None for g in gaps):
+        out['ee-gap'] = records.span([1e3 * g for g in gaps], 0, 'ms')
+    for node in ('juggling_world', 'arm_sim', 'trajectory_server'):
+        seconds = [r['cpu_seconds'].get(node) for r in done]
+        if all(s is not None for s in seconds):
+            out[f'cpu-{node}'] = records.span(seconds, 1, 's')
+            share = [100.0 * s / r['run_time'] for s, r in zip(seconds, done)]
+            out[f'cpu-share-{node}'] = records.span(share, 0, '%')
+    return out
+
+
+def _one_run(root: pathlib.Path, demo_args: Sequence[str], out: pathlib.Path,
+             hogs: int) -> dict[str, Any]:
+    """Run the demo once beside ``hogs`` CPU-bound processes; return its summary."""
+    out.mkdir(parents=True)
+    spinners = [subprocess.Popen([sys.executable, '-c', 'while True: pass'])
+                for _ in range(hogs)]
+    try:
+        command = [sys.executable, '-m', 'motion_model.cli', 'demo', *demo_args,
+                   '--out', str(out), '--no-pictures']
+        done = subprocess.run(command, cwd=root, capture_output=True, text=True)
+    finally:
+        for spinner in spinners:
+            spinner.kill()
+            spinner.wait()
+    (out / 'demo_output.txt').write_text(done.stdout + done.stderr, encoding='utf-8')
+    summary = out / 'demo_summary.json'
+    if not summary.is_file():
+        tail = (done.stderr or done.stdout).strip().splitlines()[-1:] or ['no output']
+        return {'failed': f'exit {done.returncode}: {tail[0]}'}
+    document = json.loads(summary.read_text(encoding='utf-8'))
+    document['exit_code'] = done.returncode
+    return document
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run the demo ``--runs`` times and write the record; see the module docstring."""
+    root = pathlib.Path(args.root).resolve()
+    demo_args = shlex.split(args.demo)
+    if '--out' in demo_args:
+        raise records.RecordError("--out is the record command's to choose: leave it out")
+    runs = []
+    with tempfile.TemporaryDirectory(prefix='motion_model_record_') as tmp:
+        for k in range(args.runs):
+            print(f'record: run {k + 1}/{args.runs}: motion-model demo '
+                  f'{shlex.join(demo_args)} (beside {args.hogs} hogs)', flush=True)
+            runs.append(_one_run(root, demo_args, pathlib.Path(tmp) / f'run{k}', args.hogs))
+            last = runs[-1]
+            said = last.get('failed') or (
+                f'{last["catches"]}/{last["cycles"]} catches, tracking rms '
+                f'{1e3 * last["tracking_rms"]:.1f} mm, load {last["load_average"]:.1f}')
+            print(f'record: run {k + 1}: {said}', flush=True)
+    command = (f'motion-model record {args.record} --runs {args.runs} --hogs {args.hogs} '
+               f'--demo {shlex.quote(shlex.join(demo_args))}')
+    quoted = figures(runs)
+    records.write(pathlib.Path(args.record), root, command, MEASURES, quoted,
+                  {'hogs': args.hogs, 'demo_args': demo_args, 'runs': runs})
+    for key, text in quoted.items():
+        print(f'  {key}: {text}')
+    print(f'wrote {args.record}')
+    return 0 if all('failed' not in r for r in runs) else 1
+
+
+def register_cli(subparsers: Any) -> argparse.ArgumentParser:
+    """Add the ``record`` subcommand (its ``func`` default runs :func:`run`)."""
+    p = subparsers.add_parser(
+        'record', help='run the demo several times and write the record of its figures',
+        description=(__doc__ or '').split('\n\n')[0] + ': the record (JSON, stamped with the '
+        'commit, the CPU and the load) that the README and docs/ quote the figures from.')
+    p.add_argument('record', metavar='RECORD.json', help='the record to write')
+    p.add_argument('--runs', type=int, default=3, help='demo runs (default 3)')
+    p.add_argument('--hogs', type=int, default=0,
+                   help='CPU-bound processes beside every run (default 0)')
+    p.add_argument('--root', default=os.curdir,
+                   help='the checkout whose code is measured (default: here)')
+    p.add_argument('--demo', default='', metavar='"OPTIONS"',
+                   help='the options of motion-model demo, in one argument (not --out)')
+    p.set_defaults(func=run)
+    return p
