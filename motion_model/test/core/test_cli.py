@@ -146,7 +146,7 @@ def test_too_few_demonstrations_from_the_command_line(tmp_path, capsys):
 
 
 @pytest.mark.parametrize('command', [[], ['fit'], ['generate'], ['inspect'], ['retarget'],
-                                     ['calibrate']])
+                                     ['calibrate'], ['record']])
 def test_help_on_every_subcommand(command, capsys):
     with pytest.raises(SystemExit) as info:
         cli.main([*command, '--help'])
@@ -156,7 +156,7 @@ def test_help_on_every_subcommand(command, capsys):
 
 def test_every_subcommand_is_a_plain_import_in_the_help_order(capsys):
     names = ['fit', 'generate', 'inspect', 'train', 'learn-segmentation', 'retarget',
-             'calibrate', 'demo', 'soak']
+             'calibrate', 'demo', 'soak', 'record']
     assert [name for name, _ in cli.SUBCOMMANDS] == names
     with pytest.raises(SystemExit):
         cli.main(['--help'])
