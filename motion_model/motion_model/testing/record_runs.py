@@ -29,6 +29,9 @@ from motion_model.testing import records
 
 __all__ = ['figures', 'register_cli', 'run']
 
+#: Lines of each run's output kept in the record (its last: targets, CPU, the summary).
+OUTPUT_TAIL = 12
+
 #: What a demo's figures depend on: a commit to these makes a record of runs stale.
 MEASURES = ('motion_model/motion_model', 'motion_model/config', 'motion_model/urdf',
             'data')
@@ -94,6 +97,8 @@ def _one_run(root: pathlib.Path, demo_args: Sequence[str], out: pathlib.Path,
         return {'failed': f'exit {done.returncode}: {tail[0]}'}
     document = json.loads(summary.read_text(encoding='utf-8'))
     document['exit_code'] = done.returncode
+    # What a newcomer sees at the end of a run (the README shows it): the summary lines.
+    document['output_tail'] = done.stdout.splitlines()[-OUTPUT_TAIL:]
     return document
 
 
