@@ -145,6 +145,7 @@ def main(argv: Optional[list[str]] = None) -> int:
                         help='exit with status 1 when a target is missed')
     args = parser.parse_args(argv)
 
+    started = records.stamp(HERE.parent, MEASURES)
     rows: list[Row] = []
     failures: list[str] = []
     timings: dict[str, float] = {}
@@ -194,7 +195,7 @@ def main(argv: Optional[list[str]] = None) -> int:
         if twice:
             raise SystemExit(f'bench rows with the same figure key: {", ".join(twice)}')
         records.write(RECORD, HERE.parent, 'make bench', MEASURES,
-                      {figure_key(row): figure_text(row) for row in rows}, document)
+                      {figure_key(row): figure_text(row) for row in rows}, document, started)
         print(f'wrote the record {RECORD.relative_to(HERE.parent)}', file=sys.stderr)
     if failures or (args.strict and missed):
         return 1

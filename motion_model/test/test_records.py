@@ -55,7 +55,8 @@ def test_every_record_is_stamped_with_a_commit_of_this_history(path):
 def test_quoted_finds_links_to_records_and_nothing_else():
     text = ('a [2.5 mm](docs/results/bench.json#lasa-x) and [3/3 met](results/demo.json#t)\n'
             'not [a page](docs/robot.md#frames), not [x](results/bench.json) (no key)\n'
-            'and [20/20 in each](../results/r.json#catches).')
+            'and [20/20 in each](../results/r.json#catches), not `[1 mm](results/r.json#k)`\n'
+            '```\n[1 mm](results/r.json#fenced)\n```\n')
     assert [(q.text, q.record, q.key, q.line) for q in records.quoted(text)] == [
         ('2.5 mm', 'bench.json', 'lasa-x', 1), ('3/3 met', 'demo.json', 't', 1),
         ('20/20 in each', 'r.json', 'catches', 3)]
@@ -92,6 +93,12 @@ def test_write_stamps_the_commit_and_counts_later_commits_to_what_it_measures(tm
     assert records.write(tmp_path / 'r2.json', tmp_path, 'cmd', ['code.py'], {})['dirty']
     git('commit', '-qam', 'the code measured')
     assert records.stale(record, tmp_path) == 1
+    # A measurement during which the checkout moved carries its first commit, as dirty.
+    before = records.stamp(tmp_path, ['code.py'])
+    (tmp_path / 'code.py').write_text('x = 3\n')
+    git('commit', '-qam', 'during the measurement')
+    moved = records.write(tmp_path / 'r4.json', tmp_path, 'cmd', ['code.py'], {}, None, before)
+    assert moved['commit'] == before['commit'] and moved['dirty']
     with pytest.raises(records.RecordError, match='not quotable'):
         records.write(tmp_path / 'r3.json', tmp_path, 'cmd', ['code.py'], {'k': '[x]'})
 

@@ -109,6 +109,7 @@ def run(args: argparse.Namespace) -> int:
     if '--out' in demo_args:
         raise records.RecordError("--out is the record command's to choose: leave it out")
     runs = []
+    started = records.stamp(root, MEASURES)
     with tempfile.TemporaryDirectory(prefix='motion_model_record_') as tmp:
         for k in range(args.runs):
             print(f'record: run {k + 1}/{args.runs}: motion-model demo '
@@ -123,7 +124,7 @@ def run(args: argparse.Namespace) -> int:
                f'--demo {shlex.quote(shlex.join(demo_args))}')
     quoted = figures(runs)
     records.write(pathlib.Path(args.record), root, command, MEASURES, quoted,
-                  {'hogs': args.hogs, 'demo_args': demo_args, 'runs': runs})
+                  {'hogs': args.hogs, 'demo_args': demo_args, 'runs': runs}, started)
     for key, text in quoted.items():
         print(f'  {key}: {text}')
     print(f'wrote {args.record}')

@@ -37,6 +37,7 @@ VERSION = 1
 FIELDS = ('format', 'version', 'command', 'commit', 'dirty', 'date', 'machine', 'load_average',
           'measures', 'figures')
 #: A quoted figure: ``[text](<...>results/<file>.json#<key>)``.
+_CODE = re.compile(r'`[^`]*`')
 _QUOTE = re.compile(r'\[([^\]\[]+)\]\(((?:\.\./|docs/)?results/([\w.-]+\.json))#([\w.-]+)\)')
 
 
@@ -98,15 +99,25 @@ def stamp(root: pathlib.Path, measures: Sequence[str]) -> dict[str, Any]:
 
 
 def write(path: pathlib.Path, root: pathlib.Path, command: str, measures: Sequence[str],
-          figures: Mapping[str, str], data: Any = None) -> dict[str, Any]:
-    """Write a record of ``figures`` (key -> the text a page quotes), stamped now; return it."""
+          figures: Mapping[str, str], data: Any = None,
+          started: Mapping[str, Any] | None = None) -> dict[str, Any]:
+    """Write a record of ``figures`` (key -> the text a page quotes); return it.
+
+    ``started`` is the :func:`stamp` taken when the measurement began (default: now): the
+    record carries that commit, and counts as ``dirty`` when the checkout moved to another
+    commit or had changes to what it measures at either end.
+    """
     for key, text in figures.items():
         if not re.fullmatch(r'[\w.-]+', key):
             raise RecordError(f'figure key {key!r}: only letters, digits, "_", "." and "-"')
         if not isinstance(text, str) or not text or ']' in text or '[' in text:
             raise RecordError(f'figure {key!r}: {text!r} is not quotable text')
-    record = {**stamp(root, measures), 'command': command, 'figures': dict(figures),
-              'data': data}
+    now = stamp(root, measures)
+    first = dict(started) if started is not None else now
+    moved = first['commit'] != now['commit'] or first['dirty'] or now['dirty']
+    # The machine and the load as the measurement ended; the code as it began.
+    record = {**now, 'commit': first['commit'], 'dirty': moved, 'command': command,
+              'figures': dict(figures), 'data': data}
     record = {name: record[name] for name in (*FIELDS, 'data')}
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps(record, indent=1) + '\n', encoding='utf-8')
@@ -133,9 +144,18 @@ def read(path: pathlib.Path) -> dict[str, Any]:
 
 
 def quoted(text: str) -> Iterator[Quote]:
-    """Yield every figure a Markdown page quotes from a record, in order."""
+    """Yield every figure a Markdown page quotes from a record, in order.
+
+    Code (fenced blocks, inline ``code``) quotes nothing: it shows how to write a quote.
+    """
+    fenced = False
     for number, line in enumerate(text.splitlines(), start=1):
-        for match in _QUOTE.finditer(line):
+        if line.lstrip().startswith('```'):
+            fenced = not fenced
+            continue
+        if fenced:
+            continue
+        for match in _QUOTE.finditer(_CODE.sub('', line)):
             yield Quote(match.group(1), match.group(3), match.group(4), number)
 
 
