@@ -16,8 +16,10 @@ Generated, never edited by hand:
   ``motion_model.core.segmentation.spec``, and the annotated example task file.
 - ``docs/cli.md``: ``motion-model --help`` and each subcommand's, from its argument parser.
 
-It also warns about the records in ``docs/results/`` (the figures the pages quote) whose code
-has changed since they were measured, by commit (:func:`motion_model.testing.records.stale`).
+It also writes the figures the README and docs/ quote from the records in ``docs/results/``
+as the records hold them (:func:`motion_model.testing.records.requote`), and warns about the
+records whose code has changed since they were measured, by commit
+(:func:`motion_model.testing.records.stale`).
 
 Usage::
 
@@ -667,8 +669,30 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 1 if problems else 0
     write(pages, args.out)
     print(f'wrote {len(pages)} pages to {args.out}')
+    if args.out == DOCS:
+        requote_pages()
     warn_stale_records()
     return 0
+
+
+def requote_pages() -> None:
+    """Write the figures the README and docs/ quote from docs/results/ as the records hold them."""
+    from motion_model.testing import records
+    cache: dict[str, dict[str, Any]] = {}
+
+    def figure(name: str, key: str) -> str:
+        if name not in cache:
+            cache[name] = records.read(DOCS / 'results' / name)
+        figures = cache[name]['figures']
+        if key not in figures:
+            raise SystemExit(f'docs/results/{name} has no figure {key!r}')
+        return str(figures[key])
+    for page in [REPO / 'README.md', *sorted(DOCS.glob('*.md'))]:
+        text = page.read_text(encoding='utf-8')
+        quoted = records.requote(text, figure)
+        if quoted != text:
+            page.write_text(quoted, encoding='utf-8')
+            print(f'quoted the records anew in {page.relative_to(REPO)}')
 
 
 def warn_stale_records() -> None:

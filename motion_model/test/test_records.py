@@ -62,6 +62,15 @@ def test_quoted_finds_links_to_records_and_nothing_else():
         ('20/20 in each', 'r.json', 'catches', 3)]
 
 
+def test_requote_writes_the_records_figures_and_leaves_code_alone():
+    text = ('x [old](docs/results/a.json#k) `[old](results/a.json#k)`\n'
+            '```\n[old](results/a.json#k)\n```\n[old](../results/b.json#j) end')
+    new = records.requote(text, lambda name, key: f'{name}:{key}')
+    assert new == ('x [a.json:k](docs/results/a.json#k) `[old](results/a.json#k)`\n'
+                   '```\n[old](results/a.json#k)\n```\n[b.json:j](../results/b.json#j) end')
+    assert [q.text for q in records.quoted(new)] == ['a.json:k', 'b.json:j']
+
+
 def test_a_record_is_refused_when_it_lacks_a_stamp(tmp_path):
     path = tmp_path / 'r.json'
     path.write_text(json.dumps({'format': records.FORMAT, 'version': 1, 'figures': {}}))
@@ -84,7 +93,11 @@ def test_write_stamps_the_commit_and_counts_later_commits_to_what_it_measures(tm
     git('commit', '-qm', 'one')
     record = records.write(tmp_path / 'results' / 'r.json', tmp_path, 'cmd', ['code.py'],
                            {'speed': '1.5 mm'})
-    assert records.read(tmp_path / 'results' / 'r.json') == record
+    read = records.read(tmp_path / 'results' / 'r.json')
+    assert read['figures'] == {'stamp-date': record['date'][:10],
+                               'stamp-cpu': record['machine']['cpu'],
+                               'stamp-load': f'{record["load_average"][0]:.1f}',
+                               'speed': '1.5 mm'}
     assert not record['dirty'] and records.stale(record, tmp_path) == 0
     (tmp_path / 'other.txt').write_text('b\n')
     git('commit', '-qam', 'elsewhere')
@@ -124,3 +137,12 @@ def test_figures_of_runs_say_each_run_and_count_failed_ones():
     assert quoted['cpu-share-trajectory_server'] == '20 %'
     same = record_runs.figures([run, run])
     assert same['catches'] == '20/20 in each' and same['targets'] == '3/3 met in each'
+
+
+def test_the_readmes_sample_output_is_a_recorded_runs():
+    text = (REPO / 'README.md').read_text(encoding='utf-8')
+    _, _, after = text.partition("The end of a run's output")
+    block = after.split('```\n', 2)[1].splitlines()
+    record = records.read(RESULTS / 'demo_planar_4hogs.json')
+    tail = record['data']['runs'][0]['output_tail']
+    assert block == [line for line in tail if line.startswith(('target:', 'cpu time:', 'demo:'))]

@@ -13,7 +13,9 @@ A *record* is a JSON file in ``docs/results/`` that a command wrote (``make benc
      "figures": {"lasa-rmse-auto": "2.545 mm", ...},
      "data": ...}                          # what the figures were made from
 
-A page quotes a figure as a link to its record with the figure's key as the fragment,
+The stamp is quoted as the figures ``stamp-date``, ``stamp-cpu`` and ``stamp-load`` (the
+1-minute load average as the measurement ended). A page quotes a figure as a link to its
+record with the figure's key as the fragment,
 ``[2.545 mm](docs/results/bench.json#lasa-rmse-auto)``: a reader follows it to the record, and
 :func:`quoted` finds every such link, so that a test can check that the text shown is the
 record's (``test_records.py``). :func:`stale` counts the commits since the record to the code
@@ -29,7 +31,7 @@ import pathlib
 import platform
 import re
 import subprocess
-from typing import Any, Iterator, Mapping, NamedTuple, Sequence
+from typing import Any, Callable, Iterator, Mapping, NamedTuple, Sequence
 
 FORMAT = 'motion_model.record'
 VERSION = 1
@@ -140,6 +142,10 @@ def read(path: pathlib.Path) -> dict[str, Any]:
                           f'expected {FORMAT!r} version {VERSION}')
     if not isinstance(record['figures'], dict):
         raise RecordError(f'{path}: figures must map keys to text')
+    # The stamp quoted as figures too: where, when and at what load it was measured.
+    stamped = {'stamp-date': str(record['date'])[:10], 'stamp-cpu': str(record['machine']['cpu']),
+               'stamp-load': f'{float(record["load_average"][0]):.1f}'}
+    record['figures'] = {**stamped, **record['figures']}
     return record
 
 
@@ -157,6 +163,30 @@ def quoted(text: str) -> Iterator[Quote]:
             continue
         for match in _QUOTE.finditer(_CODE.sub('', line)):
             yield Quote(match.group(1), match.group(3), match.group(4), number)
+
+
+def requote(text: str, figure: Callable[[str, str], str]) -> str:
+    """Return a page with every quoted figure's text replaced by ``figure(record, key)``.
+
+    What ``make docs`` runs over the README and docs/ after a measurement: the pages then
+    quote what the records hold. Code quotes nothing and is left as it is.
+    """
+    out = []
+    fenced = False
+    for line in text.split('\n'):
+        if line.lstrip().startswith('```'):
+            fenced = not fenced
+        elif not fenced:
+            spans = [m.span() for m in _CODE.finditer(line)]
+
+            def replace(match: re.Match[str]) -> str:
+                if any(a <= match.start() < b for a, b in spans):
+                    return match.group(0)
+                return (f'[{figure(match.group(3), match.group(4))}]'
+                        f'({match.group(2)}#{match.group(4)})')
+            line = _QUOTE.sub(replace, line)
+        out.append(line)
+    return '\n'.join(out)
 
 
 def stale(record: Mapping[str, Any], root: pathlib.Path) -> int:
