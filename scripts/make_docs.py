@@ -16,9 +16,14 @@ Generated, never edited by hand:
   ``motion_model.core.segmentation.spec``, and the annotated example task file.
 - ``docs/cli.md``: ``motion-model --help`` and each subcommand's, from its argument parser.
 
+It also writes the figures the README and docs/ quote from the records in ``docs/results/``
+as the records hold them (:func:`motion_model.testing.records.requote`), and warns about the
+records whose code has changed since they were measured, by commit
+(:func:`motion_model.testing.records.stale`).
+
 Usage::
 
-    python scripts/make_docs.py                  # write docs/
+    python scripts/make_docs.py                  # write docs/; warn about stale records
     python scripts/make_docs.py --check          # exit 1 when docs/ differs from the code
     python scripts/make_docs.py --out DIR --endpoints ENDPOINTS.json   # what the test runs
 """
@@ -664,7 +669,47 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 1 if problems else 0
     write(pages, args.out)
     print(f'wrote {len(pages)} pages to {args.out}')
+    if args.out == DOCS:
+        requote_pages()
+    warn_stale_records()
     return 0
+
+
+def requote_pages() -> None:
+    """Write the figures the README and docs/ quote from docs/results/ as the records hold them."""
+    from motion_model.testing import records
+    cache: dict[str, dict[str, Any]] = {}
+
+    def figure(name: str, key: str) -> str:
+        if name not in cache:
+            cache[name] = records.read(DOCS / 'results' / name)
+        figures = cache[name]['figures']
+        if key not in figures:
+            raise SystemExit(f'docs/results/{name} has no figure {key!r}')
+        return str(figures[key])
+    for page in [REPO / 'README.md', *sorted(DOCS.glob('*.md'))]:
+        text = page.read_text(encoding='utf-8')
+        quoted = records.requote(text, figure)
+        if quoted != text:
+            page.write_text(quoted, encoding='utf-8')
+            print(f'quoted the records anew in {page.relative_to(REPO)}')
+
+
+def warn_stale_records() -> None:
+    """Say which records in docs/results/ measured code that has changed since (by commit)."""
+    from motion_model.testing import records
+    for path in sorted((DOCS / 'results').glob('*.json')):
+        try:
+            record = records.read(path)
+            behind = records.stale(record, REPO)
+        except records.RecordError as error:
+            print(f'warning: {error}', file=sys.stderr)
+            continue
+        if behind:
+            print(f'warning: docs/results/{path.name} measured commit {record["commit"][:10]}'
+                  f'{" with changes not committed" if record.get("dirty") else ""}; '
+                  f'{behind} commit(s) to what it measures since: re-run '
+                  f'`{record["command"]}`', file=sys.stderr)
 
 
 if __name__ == '__main__':

@@ -78,7 +78,7 @@ from .replanning import Replanner
 from .requests import outside_training
 from .run_state import InputState, Run, WorldTarget
 from .segmentation import Boundary, PhaseSpec, PhaseStateMachine, TaskSpec
-from .segmentation.spec import COMPONENTS, FROM_DEMONSTRATIONS
+from .segmentation.phases import COMPONENTS, FROM_DEMONSTRATIONS
 from .task_model import TaskModel
 
 __all__ = ['ExecutionError', 'ExecutorConfig', 'Setpoint', 'PhaseNotice', 'PlanNotice',

@@ -35,7 +35,7 @@ from motion_model.core.segmentation import (AccelerationBelow, Criterion, EventC
                                             segment_recording, SegmentationError, SpeedAbove,
                                             SpeedBelow, TaskSpec, TauComplete, Timeout,
                                             VelocitySignChange)
-from motion_model.core.segmentation.spec import FROM_DEMONSTRATIONS
+from motion_model.core.segmentation.phases import FROM_DEMONSTRATIONS
 from motion_model.training import bag as bagio
 from motion_model.training.screening import (DEFAULT_MAX_FRACTION, DEFAULT_THRESHOLD,
                                              Exclusion, robust_fit, RobustFit)

@@ -33,7 +33,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 from motion_model.core import PhaseModel  # noqa: E402
 from motion_model.core.basis import evaluate, resample, tau_grid  # noqa: E402
 from motion_model.core.phase_model import band_factor  # noqa: E402
-from motion_model.core.segmentation.spec import FROM_DEMONSTRATIONS  # noqa: E402
+from motion_model.core.segmentation.phases import FROM_DEMONSTRATIONS  # noqa: E402
 from motion_model.core.statistics import (  # noqa: E402
     CoefficientStatistics, JACKKNIFE_CLAIM_RATIO, leave_one_out_error, LeaveOneOutResult,
     phase_statistics, PhaseStatistics)

@@ -16,9 +16,9 @@ from typing import Any, Dict, Mapping, Sequence
 from motion_model.core.errors import InputError
 from motion_model.core.retarget import Retarget
 from motion_model.core.segmentation.errors import TaskSpecError
-from motion_model.core.segmentation.spec import (COMPONENTS, CONSTRAINT_KEYS, CRITERION_KEYS,
-                                                 FILTER_KEYS, FROM_DEMONSTRATIONS, Key,
-                                                 PHASE_KEYS, TaskSpec)
+from motion_model.core.segmentation.phases import COMPONENTS, FROM_DEMONSTRATIONS
+from motion_model.core.segmentation.spec import (CONSTRAINT_KEYS, CRITERION_KEYS, FILTER_KEYS,
+                                                 Key, PHASE_KEYS, TaskSpec)
 
 __all__ = ['retargeted', 'compose']
 

@@ -31,10 +31,10 @@ import os
 from typing import Any, Dict, List, Mapping, Sequence, Tuple
 
 from motion_model.core.segmentation.errors import TaskSpecError
+from motion_model.core.segmentation.phases import COMPONENTS, Criterion, DIRECTIONS, Point
 from motion_model.core.segmentation.spec import (_choice, _components, _mapping, _number,
                                                  _parse_criterion, _parse_task, _Where,
-                                                 COMPONENTS, Criterion, CRITERION_KEYS,
-                                                 DIRECTIONS, Point, TaskSpec)
+                                                 CRITERION_KEYS, TaskSpec)
 import yaml
 
 __all__ = ['Learnable', 'CANDIDATE_KEYS', 'SLOT_KEYS', 'Candidate', 'LearnSlot', 'TaskTemplate',
