@@ -1,7 +1,8 @@
 """Phase segmentation: the task file and the state machine that cuts a pose stream into phases.
 
-Online (a node feeding samples one by one) and offline (:func:`segment_recording` over a
-recording) run the same :class:`PhaseStateMachine`::
+Online a node feeds samples one by one to a :class:`PhaseStateMachine`; offline,
+:func:`segment_recording` finds the same segments in a whole recording at once (or feeds the
+machine sample by sample, ``sample_by_sample=True``)::
 
     spec = TaskSpec.load('config/juggling_task.yaml')
     machine = PhaseStateMachine(spec)
@@ -11,10 +12,11 @@ recording) run the same :class:`PhaseStateMachine`::
 """
 
 from motion_model.core.segmentation.errors import SampleError, SegmentationError, TaskSpecError
-from motion_model.core.segmentation.filter import CausalDifferentiator, KinematicEstimate
+from motion_model.core.segmentation.filter import (CausalDifferentiator, estimate_recording,
+                                                   KinematicEstimate, RecordingEstimates)
 from motion_model.core.segmentation.machine import (Boundary, END, FINISHED, PhaseStateMachine,
-                                                    RUNNING, Segment, segment_recording, START,
-                                                    SYNCHRONISING)
+                                                    RUNNING, Segment, START, SYNCHRONISING)
+from motion_model.core.segmentation.offline import segment_recording
 from motion_model.core.segmentation.retargeting import compose, retargeted
 from motion_model.core.segmentation.spec import (AccelerationBelow, COMPONENTS, CRITERIA,
                                                  Criterion, EventCriterion, FilterSpec,
@@ -28,5 +30,6 @@ __all__ = [
     'CRITERIA', 'COMPONENTS',
     'FORMAT_VERSION', 'PhaseStateMachine', 'segment_recording', 'Boundary', 'Segment', 'START',
     'END', 'SYNCHRONISING', 'RUNNING', 'FINISHED', 'CausalDifferentiator', 'KinematicEstimate',
+    'estimate_recording', 'RecordingEstimates',
     'SegmentationError', 'TaskSpecError', 'SampleError', 'retargeted', 'compose',
 ]

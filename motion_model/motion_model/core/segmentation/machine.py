@@ -2,9 +2,12 @@
 
 The same :meth:`PhaseStateMachine.update` serves a live pose stream (the ``phase_segmenter``
 node, the ``trajectory_server`` feeding the arm's pose or its own setpoints) and a recording
-(:func:`segment_recording` runs it over every sample), so a model is trained on exactly the
-segments the robot later detects. The machine is a pure function of the samples, events,
-targets and durations fed to it: no clock, no I/O.
+(:func:`~motion_model.core.segmentation.offline.segment_recording` gives the segments it
+finds in every sample, computed over the whole recording at once), so a model is trained on
+exactly the segments the robot later detects. The machine is a pure function of the samples,
+events, targets and durations fed to it: no clock, no I/O. What a criterion asks of one
+sample's estimate is written once, below (``_acceleration_below`` ...), for a sample here and
+for a whole recording there.
 
 Phases follow each other: the sample on which a phase ends is the last sample of its segment
 and the first of the next phase's, so the end conditions of one phase are the start conditions
@@ -21,8 +24,8 @@ from __future__ import annotations
 from collections import deque
 from dataclasses import dataclass
 import math
-from typing import (Any, Deque, Dict, Iterable, List, Mapping, NamedTuple, Optional, Sequence,
-                    Tuple, Union)
+from typing import (Any, Callable, Deque, Dict, Iterable, List, Mapping, NamedTuple, Optional,
+                    Sequence, Tuple, Union)
 
 from motion_model.core.segmentation.errors import SampleError, TaskSpecError
 from motion_model.core.segmentation.filter import (CausalDifferentiator, check_position,
@@ -34,8 +37,8 @@ from motion_model.core.segmentation.spec import (AccelerationBelow, COMPONENTS, 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-__all__ = ['Boundary', 'Segment', 'PhaseStateMachine', 'segment_recording', 'START', 'END',
-           'SYNCHRONISING', 'RUNNING', 'FINISHED']
+__all__ = ['Boundary', 'Segment', 'PhaseStateMachine', 'START', 'END', 'SYNCHRONISING',
+           'RUNNING', 'FINISHED']
 
 FloatArray = NDArray[np.float64]
 START = 'start'
@@ -224,6 +227,119 @@ def _same_point(a: Optional[FloatArray], b: Optional[FloatArray]) -> bool:
     return bool(np.array_equal(a, b, equal_nan=True))
 
 
+# -- what the criteria ask of a sample's estimate: one sample here, all of a recording offline --
+# ``estimate`` arrays are (3,) for a sample or (m, 3) for a recording; the results are a bool or
+# an (m,) bool array.
+Value = Any
+
+
+def _acceleration_below(criterion: AccelerationBelow, acceleration: FloatArray,
+                        velocity: FloatArray) -> Value:
+    axis = _AXIS[criterion.component]
+    fires = acceleration[..., axis] < criterion.threshold
+    if criterion.min_velocity is not None:
+        fires = fires & (velocity[..., axis] >= criterion.min_velocity)
+    return fires
+
+
+def _sign_arms(criterion: VelocitySignChange, velocity: FloatArray) -> Value:
+    """Whether the velocity is beyond ``min_speed`` on the side the criterion starts from."""
+    value = velocity[..., _AXIS[criterion.component]]
+    if criterion.direction == 'negative_to_positive':
+        return value < -criterion.min_speed
+    return value > criterion.min_speed
+
+
+def _sign_fires(criterion: VelocitySignChange, velocity: FloatArray) -> Value:
+    """Whether the velocity is on the side the criterion turns to."""
+    value = velocity[..., _AXIS[criterion.component]]
+    return value > 0.0 if criterion.direction == 'negative_to_positive' else value < 0.0
+
+
+def _norm(vector: FloatArray, axes: Sequence[int]) -> Value:
+    """Return the norm of ``vector`` over ``axes``, summed in that order."""
+    total: Value = 0.0
+    for axis in axes:
+        total = total + vector[..., axis] * vector[..., axis]
+    return np.sqrt(total)
+
+
+def _speed(criterion: Union[SpeedAbove, SpeedBelow], phase: PhaseSpec,
+           velocity: FloatArray) -> Value:
+    return _norm(velocity, [_AXIS[c] for c in (criterion.components or phase.variables)])
+
+
+def _within(criterion: PositionReached, position: FloatArray, point: FloatArray) -> Value:
+    """Whether ``position`` is within the radius of ``point`` (False where a coordinate is NaN)."""
+    axes = [_AXIS[c] for c in criterion.components]
+    return _norm(position - point, axes) <= criterion.radius
+
+
+def _initial_targets(spec: TaskSpec) -> Dict[str, Optional[FloatArray]]:
+    """Return the targets before any is set: the task's fixed ones, the criteria's points."""
+    targets: Dict[str, Optional[FloatArray]] = {}
+    for name, point in spec.targets.items():
+        targets[name] = None if point is None else np.array(point, dtype=float)
+    for phase_spec in spec.phases:
+        for criterion in phase_spec.criteria('position_reached'):
+            if isinstance(criterion, PositionReached) and criterion.target == phase_spec.name:
+                targets[phase_spec.name] = np.array(criterion.point, dtype=float)
+    return targets
+
+
+def _target_names(spec: TaskSpec, name: str) -> List[str]:
+    """Return the targets a name sets: itself, or a phase's position_reached targets."""
+    if name in spec.targets:
+        return [name]
+    if name in spec.phase_names:
+        names = [c.target for c in spec.phase(name).end if isinstance(c, PositionReached)]
+        if not names:
+            raise TaskSpecError(f'task {spec.name!r}: phase {name!r} has no '
+                                'position_reached criterion, so no target to set')
+        return names
+    raise TaskSpecError(f'task {spec.name!r}: no target or phase named {name!r}; '
+                        f'targets: {", ".join(spec.targets) or "none"}; '
+                        f'phases: {", ".join(spec.phase_names)}')
+
+
+def _target_point(name: str, point: Union[ArrayLike, Mapping[str, float]]) -> FloatArray:
+    """Return a target's point ``[x, y, z]`` (NaN where a mapping leaves a coordinate out)."""
+    if isinstance(point, Mapping):
+        unknown = sorted(set(point) - set(COMPONENTS))
+        if unknown:
+            raise SampleError(f'target {name!r}: unknown components {", ".join(unknown)}; '
+                              'expected x, y, z')
+        values = np.array([float(point.get(c, math.nan)) for c in COMPONENTS])
+        if not np.all(np.isfinite(values[~np.isnan(values)])):
+            raise SampleError(f'target {name!r}: expected finite values, got {dict(point)}')
+        return values
+    return check_position(point, f'target {name!r}')
+
+
+def _condition_values(phase: PhaseSpec, first: FloatArray, last: Optional[FloatArray],
+                      target_at: Callable[[str], Optional[FloatArray]]) -> FloatArray:
+    """
+    Return a phase's conditions.
+
+    ``first`` and ``last`` are the boundary samples' positions (``last`` None at a start: the
+    ``end.*`` conditions are NaN), ``target_at`` gives a target's point at the boundary.
+    """
+    values = np.full(len(phase.conditions), math.nan)
+    for i, name in enumerate(phase.conditions):
+        prefix, _, component = name.rpartition('.')
+        axis = _AXIS.get(component)
+        if prefix == 'start' and axis is not None:
+            values[i] = first[axis]
+        elif prefix == 'end' and axis is not None:
+            if last is not None:
+                values[i] = last[axis]
+        else:
+            point = target_at(prefix)
+            if point is not None and axis is not None:
+                values[i] = point[axis]
+    return values
+
+
 class PhaseStateMachine:
     """
     Detects a task's phases in a stream of position samples.
@@ -271,7 +387,6 @@ class PhaseStateMachine:
         # The speed criteria judge the velocity at the filter window's middle.
         self._filter = CausalDifferentiator(spec.filter_spec, centre=any(
             isinstance(c, (SpeedAbove, SpeedBelow)) for p in spec.phases for c in p.end))
-        self._named_targets = set(spec.targets)
         self.reset()
 
     # -- lifecycle --------------------------------------------------------------------------
@@ -298,13 +413,7 @@ class PhaseStateMachine:
         self._phase_events: frozenset = frozenset()   # events seen in the running phase
         self._estimate: Optional[KinematicEstimate] = None
         self._counts: Dict[str, Dict[str, int]] = {p.name: {} for p in self.spec.phases}
-        self._targets: Dict[str, Optional[FloatArray]] = {}
-        for name, point in self.spec.targets.items():
-            self._targets[name] = None if point is None else np.array(point, dtype=float)
-        for phase_spec in self.spec.phases:
-            for criterion in phase_spec.criteria('position_reached'):
-                if isinstance(criterion, PositionReached) and criterion.target == phase_spec.name:
-                    self._targets[phase_spec.name] = np.array(criterion.point, dtype=float)
+        self._targets = _initial_targets(self.spec)
         self._target_log = _TargetLog(self._targets)
         if phase is not None:
             self._phase_index = self.spec.index(phase)
@@ -330,16 +439,7 @@ class PhaseStateMachine:
             ``[x, y, z]`` [m], or a mapping of some of ``x``, ``y``, ``z`` (the others unknown).
 
         """
-        if isinstance(point, Mapping):
-            unknown = sorted(set(point) - set(COMPONENTS))
-            if unknown:
-                raise SampleError(f'target {name!r}: unknown components {", ".join(unknown)}; '
-                                  'expected x, y, z')
-            values = np.array([float(point.get(c, math.nan)) for c in COMPONENTS])
-            if not np.all(np.isfinite(values[~np.isnan(values)])):
-                raise SampleError(f'target {name!r}: expected finite values, got {dict(point)}')
-        else:
-            values = check_position(point, f'target {name!r}')
+        values = _target_point(name, point)
         for target_name in self._resolve_target(name):
             self._targets[target_name] = values.copy()
             self._target_log.record(self._sample_count, target_name, values.copy())
@@ -524,17 +624,7 @@ class PhaseStateMachine:
         return self._start_time
 
     def _resolve_target(self, name: str) -> List[str]:
-        if name in self._named_targets:
-            return [name]
-        if name in self.spec.phase_names:
-            names = [c.target for c in self.spec.phase(name).end if isinstance(c, PositionReached)]
-            if not names:
-                raise TaskSpecError(f'task {self.spec.name!r}: phase {name!r} has no '
-                                    'position_reached criterion, so no target to set')
-            return names
-        raise TaskSpecError(f'task {self.spec.name!r}: no target or phase named {name!r}; '
-                            f'targets: {", ".join(self._named_targets) or "none"}; '
-                            f'phases: {", ".join(self.spec.phase_names)}')
+        return _target_names(self.spec, name)
 
     def _begin(self, sample: _Sample, outputs: List[Output]) -> None:
         """Start the current phase on ``sample``."""
@@ -582,21 +672,10 @@ class PhaseStateMachine:
 
     def _conditions(self, phase: PhaseSpec, first: _Sample,
                     last: Optional[_Sample]) -> FloatArray:
-        values = np.full(len(phase.conditions), math.nan)
-        for i, name in enumerate(phase.conditions):
-            prefix, _, component = name.rpartition('.')
-            axis = _AXIS.get(component)
-            if prefix == 'start' and axis is not None:
-                values[i] = _boundary_position(first)[axis]
-            elif prefix == 'end' and axis is not None:
-                if last is not None:
-                    values[i] = _boundary_position(last)[axis]
-            else:
-                sample = first if last is None else last
-                point = self._target_log.value_at(prefix, sample.number)
-                if point is not None and axis is not None:
-                    values[i] = point[axis]
-        return values
+        number = (first if last is None else last).number
+        return _condition_values(phase, _boundary_position(first),
+                                 None if last is None else _boundary_position(last),
+                                 lambda name: self._target_log.value_at(name, number))
 
     def _fired(self, phase: PhaseSpec, sample: _Sample, elapsed: float, events: frozenset,
                synchronising: bool) -> Optional[Tuple[Criterion, _Sample]]:
@@ -613,13 +692,10 @@ class PhaseStateMachine:
                     return criterion, start
                 continue
             if isinstance(criterion, VelocitySignChange) and estimate.ready:
-                velocity = float(estimate.velocity[_AXIS[criterion.component]])
-                rising = criterion.direction == 'negative_to_positive'
                 if self._armed.get(number, False):
-                    if debounced and (velocity > 0.0 if rising else velocity < 0.0):
+                    if debounced and _sign_fires(criterion, estimate.velocity):
                         return criterion, sample
-                elif (velocity < -criterion.min_speed if rising
-                      else velocity > criterion.min_speed):
+                elif _sign_arms(criterion, estimate.velocity):
                     self._armed[number] = True
                 continue
             if isinstance(criterion, (Timeout, TauComplete)):
@@ -636,21 +712,13 @@ class PhaseStateMachine:
                 continue
             if isinstance(criterion, EventCriterion) and criterion.name in events:
                 return criterion, sample
-            if isinstance(criterion, AccelerationBelow) and estimate.ready:
-                axis = _AXIS[criterion.component]
-                if estimate.acceleration[axis] < criterion.threshold and (
-                        criterion.min_velocity is None
-                        or estimate.velocity[axis] >= criterion.min_velocity):
-                    return criterion, sample
+            if (isinstance(criterion, AccelerationBelow) and estimate.ready
+                    and _acceleration_below(criterion, estimate.acceleration,
+                                            estimate.velocity)):
+                return criterion, sample
             if isinstance(criterion, PositionReached) and estimate.ready:
                 point = self._target_log.value_at(criterion.target, sample.number)
-                if point is None:
-                    continue
-                axes = [_AXIS[c] for c in criterion.components]
-                offset = estimate.position[axes] - point[axes]
-                if not np.all(np.isfinite(offset)):
-                    continue
-                if float(np.linalg.norm(offset)) <= criterion.radius:
+                if point is not None and _within(criterion, estimate.position, point):
                     return criterion, sample
         return None
 
@@ -673,8 +741,7 @@ class PhaseStateMachine:
         if judged is None:
             return None         # before the phase (or the synchronisation) began
         debounced = elapsed - (sample.time - judged.time) >= phase.min_duration_s - _TIME_EPS
-        axes = [_AXIS[c] for c in (criterion.components or phase.variables)]
-        speed = float(np.linalg.norm(centre_velocity[axes]))
+        speed = float(_speed(criterion, phase, centre_velocity))
         hold.peak = max(hold.peak, speed)
         sample = judged
         if isinstance(criterion, SpeedAbove):
@@ -702,69 +769,3 @@ class PhaseStateMachine:
 def _boundary_position(sample: _Sample) -> FloatArray:
     """Return the measured position, or the filter's estimate in place of a gated glitch."""
     return sample.estimate.position if sample.estimate.rejected else sample.position
-
-
-def segment_recording(spec: TaskSpec, times: ArrayLike, positions: ArrayLike,
-                      events: Sequence[Sequence[Any]] = (),
-                      synchronise: Optional[bool] = None,
-                      targets: Sequence[Sequence[Any]] = ()) -> List[Segment]:
-    """
-    Segment a whole recording with the same state machine the nodes run.
-
-    Parameters
-    ----------
-    spec : TaskSpec
-        The task.
-    times : array_like, shape (m,)
-        Sample times [s], strictly increasing.
-    positions : array_like, shape (m, 3)
-        Positions ``[x, y, z]`` [m].
-    events : sequence of tuples
-        World events; each starts with ``(time [s], name, ...)`` (e.g. a demonstrator's
-        ``(t, name, position, velocity)``). An event is fed with the first sample at or after
-        its time; events after the last sample are dropped.
-    synchronise : bool, optional
-        As in :class:`PhaseStateMachine` (default: True for a cyclic task).
-    targets : sequence of tuples
-        Runtime targets ``(time [s], name, point (3,) [m])``, e.g. from the world's ``target``
-        topic: each is set (:meth:`PhaseStateMachine.set_target`) before the first sample at
-        or after its time, as a node does when the message comes; those after the last
-        sample are dropped.
-
-    Returns
-    -------
-    list of Segment
-        The finished segments in time order (valid and invalid; see ``Segment.valid``).
-
-    """
-    t = np.asarray(times, dtype=float)
-    p = np.asarray(positions, dtype=float)
-    if t.ndim != 1:
-        raise SampleError(f'times: expected shape (m,), got {t.shape}')
-    if p.shape != (t.shape[0], 3):
-        raise SampleError(f'positions: expected shape ({t.shape[0]}, 3) to match times, '
-                          f'got {p.shape}')
-    per_sample: Dict[int, List[str]] = {}
-    for number, event in enumerate(events):
-        if len(event) < 2 or not isinstance(event[1], str):
-            raise SampleError(f'events[{number}]: expected (time, name, ...), got {event!r}')
-        where = int(np.searchsorted(t, float(event[0]) - _TIME_EPS, side='left'))
-        if where < t.shape[0]:
-            per_sample.setdefault(where, []).append(event[1])
-    target_samples: Dict[int, List[Tuple[str, Any]]] = {}
-    for number, target in enumerate(targets):
-        if len(target) != 3 or not isinstance(target[1], str):
-            raise SampleError(f'targets[{number}]: expected (time, name, point), got '
-                              f'{target!r}')
-        where = int(np.searchsorted(t, float(target[0]) - _TIME_EPS, side='left'))
-        if where < t.shape[0]:
-            target_samples.setdefault(where, []).append((target[1], target[2]))
-    machine = PhaseStateMachine(spec, synchronise=synchronise)
-    segments: List[Segment] = []
-    for i in range(t.shape[0]):
-        for name, point in target_samples.get(i, ()):
-            machine.set_target(name, point)
-        for output in machine.update(float(t[i]), p[i], per_sample.get(i, ())):
-            if isinstance(output, Segment):
-                segments.append(output)
-    return segments
