@@ -368,7 +368,8 @@ class PhaseStateMachine:
     criterion whose target is unknown (runtime target never set) and ``tau_complete`` without a
     duration never fire. A speed criterion judges the sample at the middle of the filter's
     window (half a window back), from the phase's first sample on; its hold begins on a
-    sample at least ``min_duration_s`` into the phase, and when it completes, the phase ends
+    sample after the first and at least ``min_duration_s`` into the phase (so a phase has two
+    samples at least), and when it completes, the phase ends
     on the hold's first sample (see the module docstring): a boundary is announced about
     ``hold_s + window_s / 2`` after its time.
 
@@ -749,7 +750,10 @@ class PhaseStateMachine:
         else:
             holding = (hold.peak >= criterion.min_peak
                        and speed < criterion.level(hold.peak))
-        if not (debounced and holding):
+        # Not on the phase's first sample: the phase would end where it began (min_duration_s
+        # 0), and the next begin there again, and so on without end.
+        first = self._state == RUNNING and sample.number == self._start_sample
+        if not (debounced and holding) or first:
             hold.start = None
             return None
         if hold.start is None:

@@ -19,8 +19,9 @@ judged in the last phase):
   ``min_duration_s`` (an event that came before counts once it is over);
 - ``velocity_sign_change`` fires on a sample after the one that armed it;
 - a speed criterion judges the window middle of each sample whose filter is ready, once per
-  middle, from the middles at or after ``s`` on; its hold is broken by a sample whose filter is
-  not ready or whose middle does not hold, and the phase ends on the hold's first middle,
+  middle, from the middles at or after ``s`` on; its hold begins after ``s``, is broken by a
+  sample whose filter is not ready or whose middle does not hold, and the phase ends on the
+  hold's first middle,
   the next phase starting there (the samples after it are the next phase's, as the machine
   feeds them again);
 - ``tau_complete`` needs a duration, which a recording does not give: it never fires here;
@@ -369,6 +370,8 @@ class _Recording:
         else:
             holding = (peak >= criterion.min_peak) & (speed < _level(criterion, peak))
         ok = debounced & holding
+        if not instance.synchronising:
+            ok &= middle > instance.start     # never on the phase's first sample
         held = judged[ok]
         if held.size == 0:
             return None
