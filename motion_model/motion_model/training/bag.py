@@ -19,11 +19,13 @@ result says what was lost (:class:`BagDamage`, also issued as a :class:`DamagedB
 
 from __future__ import annotations
 
+import functools
 import pathlib
 import sqlite3
 import struct
 import sys
-from typing import Any, Dict, Iterable, Iterator, List, NamedTuple, Optional, Sequence, Tuple
+from typing import Any, Dict, Iterable, Iterator, List, NamedTuple, Optional, Sequence, Set
+from typing import Tuple
 from typing import Union
 import warnings
 
@@ -33,7 +35,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from rosbags.interfaces import Connection, MessageDefinitionFormat
 from rosbags.rosbag2 import CompressionFormat, CompressionMode, Reader, ReaderError
-from rosbags.rosbag2 import StoragePlugin, Writer, WriterError
+from rosbags.rosbag2 import storage_mcap, StoragePlugin, Writer, WriterError
 from rosbags.serde import SerdeError
 from rosbags.typesys import get_types_from_idl, get_types_from_msg, get_typestore, Stores
 from rosbags.typesys import TypesysError
@@ -378,20 +380,35 @@ def _find_connections(path: pathlib.Path, connections: Sequence[Connection], top
     return matches
 
 
-def _store_for(connections: Sequence[Connection]) -> Typestore:
-    """Return the typestore to decode ``connections``: the bag's own definitions where it has them.
+# The types a PoseStamped is made of: where a bag defines them as ROS 2 does, its messages
+# have the layout _pose_fields reads.
+_POSE_PARTS = (POSE_TYPE, 'std_msgs/msg/Header', 'builtin_interfaces/msg/Time',
+               'geometry_msgs/msg/Pose', 'geometry_msgs/msg/Point', 'geometry_msgs/msg/Quaternion')
+Definitions = Tuple[Tuple[str, MessageDefinitionFormat, str], ...]
 
-    A bag recorded by ROS 2 carries the definitions it was written with, which wins over the
-    embedded ones (an older WorldEvent would otherwise decode to garbage).
+
+def _store_for(connections: Sequence[Connection]) -> Tuple[Typestore, bool]:
+    """Return the typestore to decode ``connections``, and whether its PoseStamped is ROS 2's.
+
+    The bag's own definitions win where it has them: a bag recorded by ROS 2 carries the
+    definitions it was written with (an older WorldEvent would otherwise decode to garbage).
     """
+    return _store_of(tuple((conn.msgtype, conn.msgdef.format, conn.msgdef.data)
+                           for conn in connections))
+
+
+@functools.lru_cache(maxsize=16)
+def _store_of(definitions: Definitions) -> Tuple[Typestore, bool]:
+    """:func:`_store_for` for the definitions' text (parsed once: bags of a kind repeat them)."""
     store = typestore()
+    standard = {name: store.fielddefs.get(name) for name in _POSE_PARTS}
     types: Dict[str, Any] = {}
-    for conn in connections:
-        if conn.msgdef.format == MessageDefinitionFormat.MSG and conn.msgdef.data:
-            types.update(get_types_from_msg(conn.msgdef.data, conn.msgtype))
-        elif conn.msgdef.format == MessageDefinitionFormat.IDL and conn.msgdef.data:
+    for msgtype, form, text in definitions:
+        if form == MessageDefinitionFormat.MSG and text:
+            types.update(get_types_from_msg(text, msgtype))
+        elif form == MessageDefinitionFormat.IDL and text:
             separator = '=' * 80 + '\n'
-            for chunk in conn.msgdef.data.split(separator):
+            for chunk in text.split(separator):
                 if chunk.startswith('IDL: '):
                     chunk = chunk.split('\n', 1)[1]
                 if chunk.strip():
@@ -405,7 +422,7 @@ def _store_for(connections: Sequence[Connection]) -> Typestore:
         store.register(types)
         store.register({name: fields for name, fields in base.items()
                         if name not in store.fielddefs})
-    return store
+    return store, all(store.fielddefs.get(name) == standard[name] for name in _POSE_PARTS)
 
 
 def _stamp_of(msg: Any) -> int:
@@ -418,9 +435,9 @@ class _Messages(NamedTuple):
 
     pose_conns: List[Connection]
     event_conns: List[Connection]     # the events' and the targets' connections
-    stamps: List[int]
-    xyz: List[Tuple[float, float, float]]
-    quaternions: List[Tuple[float, float, float, float]]
+    stamps: NDArray[np.int64]         # (k,) [ns], in reading order
+    xyz: FloatArray                   # (k, 3)
+    quaternions: FloatArray           # (k, 4)
     events_raw: List[Tuple[int, str, FloatArray, FloatArray]]
     targets_raw: List[Tuple[int, str, FloatArray]]
     frame_id: Optional[str]
@@ -448,52 +465,314 @@ def _select(bag: pathlib.Path, connections: Sequence[Connection], pose_topic: st
     return pose_conns, event_conns
 
 
+#: Pose messages decoded: the stamps (k,) [ns], positions and orientations (k, 7) (x y z, then
+#: the quaternion's x y z w), the first message's frame_id.
+_Poses = Tuple[NDArray[np.int64], FloatArray, str | None]
+_Decoded = Tuple[NDArray[np.int64], FloatArray, FloatArray,
+                 List[Tuple[int, str, FloatArray, FloatArray]], List[Tuple[int, str, FloatArray]],
+                 str | None]
+
+
 def _decode(bag: pathlib.Path, pose_conns: List[Connection], event_conns: List[Connection],
-            messages: Iterator[Tuple[Connection, bytes]], total: int,
-            progress: Optional[bool]) -> Tuple[List[int], List[Tuple[float, float, float]],
-                                               List[Tuple[float, float, float, float]],
-                                               List[Tuple[int, str, FloatArray, FloatArray]],
-                                               List[Tuple[int, str, FloatArray]],
-                                               Optional[str]]:
+            split: _Split) -> _Decoded:
     """Decode pose, event and target messages.
 
     Returns stamps [ns], positions, orientations, events, targets and the first frame_id.
     """
-    store = _store_for(pose_conns + event_conns)
-    pose_ids = {conn.id for conn in pose_conns}
-    show = (sys.stderr.isatty() and total >= _PROGRESS_MIN_MESSAGES
-            if progress is None else progress)
-    stamps: List[int] = []
-    xyz: List[Tuple[float, float, float]] = []
-    quaternions: List[Tuple[float, float, float, float]] = []
+    store, standard = _store_for(pose_conns + event_conns)
+    stamps, values, frame_id = _decode_poses(store, split.poses, standard)
     events_raw: List[Tuple[int, str, FloatArray, FloatArray]] = []
     targets_raw: List[Tuple[int, str, FloatArray]] = []
-    frame_id: Optional[str] = None
-    with tqdm(total=total, desc=bag.name, unit='msg', file=sys.stderr, disable=not show,
-              leave=False) as bar:
-        for conn, raw in messages:
-            bar.update(1)
-            msg = store.deserialize_cdr(raw, conn.msgtype)
-            if conn.id in pose_ids:
-                point = msg.pose.position  # type: ignore[attr-defined]
-                turn = msg.pose.orientation  # type: ignore[attr-defined]
-                stamps.append(_stamp_of(msg))
-                xyz.append((point.x, point.y, point.z))
-                quaternions.append((turn.x, turn.y, turn.z, turn.w))
-                if frame_id is None:
-                    frame_id = str(msg.header.frame_id)  # type: ignore[attr-defined]
-            elif conn.msgtype == TARGET_TYPE:
-                point = msg.point  # type: ignore[attr-defined]
-                targets_raw.append((_stamp_of(msg), conn.topic,
-                                    np.array([point.x, point.y, point.z])))
-            else:
-                events_raw.append((
-                    _stamp_of(msg), str(msg.name),  # type: ignore[attr-defined]
-                    np.array([msg.position.x, msg.position.y,  # type: ignore[attr-defined]
-                              msg.position.z]),  # type: ignore[attr-defined]
-                    np.array([msg.velocity.x, msg.velocity.y,  # type: ignore[attr-defined]
-                              msg.velocity.z])))  # type: ignore[attr-defined]
-    return stamps, xyz, quaternions, events_raw, targets_raw, frame_id
+    for conn, raw in split.others:
+        msg = store.deserialize_cdr(raw, conn.msgtype)
+        if conn.msgtype == TARGET_TYPE:
+            point = msg.point  # type: ignore[attr-defined]
+            targets_raw.append((_stamp_of(msg), conn.topic,
+                                np.array([point.x, point.y, point.z])))
+        else:
+            events_raw.append((
+                _stamp_of(msg), str(msg.name),  # type: ignore[attr-defined]
+                np.array([msg.position.x, msg.position.y,  # type: ignore[attr-defined]
+                          msg.position.z]),  # type: ignore[attr-defined]
+                np.array([msg.velocity.x, msg.velocity.y,  # type: ignore[attr-defined]
+                          msg.velocity.z])))  # type: ignore[attr-defined]
+    return stamps, values[:, :3], values[:, 3:], events_raw, targets_raw, frame_id
+
+
+def _bar_over(bar: Any, items: Iterable[Any]) -> Iterator[Any]:
+    """Yield ``items``, counting them on ``bar``."""
+    for item in items:
+        bar.update(1)
+        yield item
+
+
+def _progress(bag: pathlib.Path, total: int, progress: bool | None) -> Any:
+    """Return a tqdm progress bar on stderr (disabled unless asked, or a terminal and long)."""
+    show = (sys.stderr.isatty() and total >= _PROGRESS_MIN_MESSAGES
+            if progress is None else progress)
+    return tqdm(total=total, desc=bag.name, unit='msg', file=sys.stderr, disable=not show,
+                leave=False)
+
+
+def _decode_poses(store: Typestore, raws: NDArray[np.uint8] | List[bytes],
+                  standard: bool) -> _Poses:
+    """Return the stamps [ns], the positions and orientations (k, 7) and the first frame_id.
+
+    All at once (:func:`_pose_fields`) when the bag defines PoseStamped as ROS 2 does
+    (``standard``) and the messages share a layout, else message by message with rosbags,
+    which raises a ``SerdeError`` on a malformed one.
+    """
+    fields = _pose_fields(raws) if standard else None
+    if fields is not None:
+        return fields
+    if isinstance(raws, np.ndarray):
+        raws = [bytes(row) for row in raws]
+    stamps = np.zeros(len(raws), dtype=np.int64)
+    values = np.zeros((len(raws), 7))
+    frame_id: str | None = None
+    for i, raw in enumerate(raws):
+        msg = store.deserialize_cdr(raw, POSE_TYPE)
+        point = msg.pose.position  # type: ignore[attr-defined]
+        turn = msg.pose.orientation  # type: ignore[attr-defined]
+        stamps[i] = _stamp_of(msg)
+        values[i] = (point.x, point.y, point.z, turn.x, turn.y, turn.z, turn.w)
+        if frame_id is None:
+            frame_id = str(msg.header.frame_id)  # type: ignore[attr-defined]
+    return stamps, values, frame_id
+
+
+def _pose_fields(raws: NDArray[np.uint8] | List[bytes]) -> _Poses | None:
+    """Read the fields of little-endian CDR ``PoseStamped`` messages of one layout with numpy.
+
+    The layout: a 4-byte encapsulation header (0, 1: little-endian CDR), the stamp (int32 sec,
+    uint32 nanosec), the frame_id (uint32 length with its NUL, the bytes, the NUL), padding to
+    8 bytes (counted after the header), seven float64 (position x y z, orientation x y z w),
+    at most 3 bytes of padding. ``raws`` is the messages' bytes, or their rows when they have
+    one size. Returns None unless every message is exactly that with the same valid frame_id,
+    so that anything rosbags would refuse, or read otherwise, is left to it.
+    """
+    if not len(raws):
+        return np.zeros(0, dtype=np.int64), np.zeros((0, 7)), None
+    if isinstance(raws, np.ndarray):
+        data = raws
+    else:
+        if any(len(raw) != len(raws[0]) for raw in raws):
+            return None
+        data = np.frombuffer(b''.join(raws), dtype=np.uint8).reshape(len(raws), -1)
+    size = data.shape[1]
+    if size < 16:
+        return None
+    length = int.from_bytes(data[0, 12:16].tobytes(), 'little')
+    offset = 4 + (12 + length + 7) // 8 * 8     # position.x
+    if length < 1 or not offset + 56 <= size <= offset + 59:
+        return None
+    header = data[:, :16].copy()
+    name = data[:, 16:16 + length]
+    if not (np.all(header[:, :2] == (0, 1)) and np.all(header[:, 12:16].view('<u4') == length)
+            and name[0, -1] == 0 and np.all(name == name[0])):
+        return None
+    try:
+        frame_id = bytes(name[0, :-1]).decode()
+    except UnicodeDecodeError:
+        return None
+    stamps = (header[:, 4:8].view('<i4')[:, 0].astype(np.int64) * 1_000_000_000
+              + header[:, 8:12].view('<u4')[:, 0].astype(np.int64))
+    values = data[:, offset:offset + 56].copy().view('<f8').astype(float)
+    return stamps, values, frame_id
+
+
+_RECORD_HEADER = struct.Struct('<BQ')      # mcap: opcode, length
+_MESSAGE_OPCODE = 0x05
+# A message record: channel (uint16), sequence (uint32), log and publish time (uint64), data.
+_MESSAGE_HEADER = 22
+
+
+class _Split(NamedTuple):
+    """The messages read, in reading order: the poses' bytes apart from the others'."""
+
+    poses: NDArray[np.uint8] | List[bytes]     # (k, size) when all have one size
+    others: List[Tuple[Connection, bytes]]
+
+
+def _split(messages: Iterable[Tuple[Connection, bytes]], pose_ids: Set[int]) -> _Split:
+    """Return ``messages`` (connection, bytes) as a :class:`_Split`."""
+    poses: List[bytes] = []
+    others: List[Tuple[Connection, bytes]] = []
+    for conn, raw in messages:
+        if conn.id in pose_ids:
+            poses.append(raw)
+        else:
+            others.append((conn, raw))
+    return _Split(poses, others)
+
+
+def _same_connection(stored: Connection, wanted: Connection) -> bool:
+    """Apply rosbags' rule for a storage file's connection being one of the bag's."""
+    return (wanted.topic == stored.topic and wanted.msgtype == stored.msgtype
+            and wanted.ext == stored.ext
+            and (not stored.digest or not wanted.digest or wanted.digest == stored.digest))
+
+
+def _chunked_messages(reader: Reader, wanted: Sequence[Connection], pose_ids: Set[int],
+                      bar: Any) -> _Split | None:
+    """Return what ``reader.messages(connections=wanted)`` yields, for chunked mcap files.
+
+    The same messages in the same order (by log time, then chunk, then place in the chunk),
+    read with rosbags' chunk index and decompression (sizes and CRCs checked), the chunks'
+    records with array operations instead of a Python step each. The chunks are decompressed
+    in the order rosbags' merge decompresses them (by their first log time), so a damaged
+    one raises the error rosbags raises. None when a file is not an indexed, chunked mcap,
+    its index lists a chunk twice, or a record does not parse: then rosbags' reader reads the
+    bag (and says what is wrong with it).
+    """
+    storage = reader.storage
+    files = getattr(storage, 'storages', None)
+    mapped = files is not None
+    if files is None:
+        files = [storage]
+    elif getattr(storage.metadata, 'compression_mode', '') == 'message':
+        return None
+    poses: List[NDArray[np.uint8]] = []
+    others: List[Tuple[Connection, bytes]] = []
+    for file in files:
+        if not isinstance(file, storage_mcap.McapReader) or not file.chunks or not file.bio:
+            return None
+        if mapped:
+            connmap = {stored.id: conn for stored in file.connections
+                       for conn in [next((c for c in wanted if _same_connection(stored, c)),
+                                         None)] if conn is not None}
+        else:
+            connmap = {conn.id: conn for conn in wanted}
+        if not connmap:
+            continue
+        chunks = [chunk for chunk in file.chunks
+                  if any(chunk.channel_count.get(cid, 0) for cid in connmap)]
+        if len({chunk.chunk_start_offset for chunk in chunks}) < len(chunks):
+            return None     # rosbags' merge would order the copies' messages otherwise
+        records = _Records(connmap, pose_ids)
+        for chunk in sorted(chunks, key=lambda chunk: chunk.message_start_time):
+            file.bio.seek(chunk.chunk_start_offset + 9 + 24)
+            crc = int.from_bytes(storage_mcap.read_exact(file.bio, 4), 'little')
+            file.bio.seek(chunk.chunk_start_offset + 9 + 40 + len(chunk.compression))
+            raw = storage_mcap.decompress(
+                storage_mcap.read_exact(file.bio, chunk.compressed_size), chunk.compression,
+                chunk.uncompressed_size, crc)
+            before = records.count
+            if not records.add_chunk(raw, chunk.chunk_start_offset, chunk.message_start_time,
+                                     chunk.message_end_time + 1):
+                return None
+            bar.update(records.count - before)
+        pose_rows, other_messages = records.in_order()
+        if pose_rows is None:
+            return None
+        if len(pose_rows):
+            poses.append(pose_rows)
+        others += other_messages
+    if len({rows.shape[1] for rows in poses}) > 1:
+        return _Split([bytes(row) for rows in poses for row in rows], others)
+    return _Split(np.concatenate(poses) if poses else [], others)
+
+
+class _Records:
+    """The messages of one mcap file's chunks, gathered run by run of like records."""
+
+    def __init__(self, connmap: Dict[int, Connection], pose_ids: Set[int]) -> None:
+        self.connmap = connmap
+        self.pose_ids = pose_ids
+        self.count = 0
+        # Per run: (log times, chunk offset, record positions) and the pose rows.
+        self.pose_keys: List[Tuple[NDArray[np.uint64], int, NDArray[np.intp]]] = []
+        self.pose_rows: List[NDArray[np.uint8]] = []
+        self.other_keys: List[Tuple[int, int, int]] = []
+        self.others: List[Tuple[Connection, bytes]] = []
+
+    def add_chunk(self, raw: bytes, chunk_offset: int, start: int, stop: int) -> bool:
+        """Add a chunk's messages logged in [start, stop); False when a record does not parse."""
+        data = np.frombuffer(raw, dtype=np.uint8)
+        position, size = 0, len(raw)
+        while position < size:
+            if size - position < 9:
+                return False
+            opcode, length = _RECORD_HEADER.unpack_from(raw, position)
+            stride = 9 + length
+            if position + stride > size or (opcode == _MESSAGE_OPCODE
+                                            and length < _MESSAGE_HEADER):
+                return False
+            # Records with this opcode, length (and channel) follow one another: a run.
+            width = 11 if opcode == _MESSAGE_OPCODE else 9
+            count = _run_length(data, position, stride, width, size)
+            if opcode == _MESSAGE_OPCODE:
+                self._add_run(data, raw, position + 9, stride, count, chunk_offset, start,
+                              stop)
+            position += stride * count
+        return True
+
+    def _add_run(self, data: NDArray[np.uint8], raw: bytes, body: int, stride: int, count: int,
+                 chunk_offset: int, start: int, stop: int) -> None:
+        conn = self.connmap.get(int.from_bytes(raw[body:body + 2], 'little'))
+        if conn is None:
+            return
+        bodies = body + stride * np.arange(count)
+        log_times = _rows(data, body + 6, stride, count, 8).copy().view('<u8')[:, 0]
+        keep = (log_times >= start) & (log_times < stop)
+        bodies, log_times = bodies[keep], log_times[keep]
+        self.count += bodies.size
+        if conn.id in self.pose_ids:
+            self.pose_keys.append((log_times, chunk_offset, bodies))
+            self.pose_rows.append(_rows(data, body + _MESSAGE_HEADER, stride, count,
+                                        stride - 9 - _MESSAGE_HEADER)[keep])
+        else:
+            for where, log_time in zip(bodies.tolist(), log_times.tolist()):
+                self.other_keys.append((log_time, chunk_offset, where))
+                self.others.append((conn, raw[where + _MESSAGE_HEADER:where + stride - 9]))
+
+    def in_order(self) -> Tuple[NDArray[np.uint8] | None, List[Tuple[Connection, bytes]]]:
+        """Return the pose rows (None: not all of one size) and the others, in reading order."""
+        others = [self.others[i] for i in sorted(range(len(self.others)),
+                                                 key=self.other_keys.__getitem__)]
+        if not self.pose_rows:
+            return np.zeros((0, 0), dtype=np.uint8), others
+        if len({rows.shape[1] for rows in self.pose_rows}) > 1:
+            return None, others
+        log_times = np.concatenate([k[0] for k in self.pose_keys])
+        offsets = np.concatenate([np.full(k[0].size, k[1]) for k in self.pose_keys])
+        positions = np.concatenate([k[2] for k in self.pose_keys])
+        order = np.lexsort((positions, offsets, log_times))
+        return np.concatenate(self.pose_rows)[order], others
+
+
+def _rows(data: NDArray[np.uint8], first: int, stride: int, count: int,
+          width: int) -> NDArray[np.uint8]:
+    """Return a read-only view of ``count`` rows of ``width`` bytes, ``stride`` apart.
+
+    The caller has checked that the last row ends within ``data``.
+    """
+    return np.lib.stride_tricks.as_strided(data[first:], shape=(count, width),
+                                           strides=(stride, 1), writeable=False)
+
+
+def _run_length(data: NDArray[np.uint8], position: int, stride: int, width: int,
+                size: int) -> int:
+    """Return how many records from ``position`` on begin with the first's ``width`` bytes.
+
+    Records of ``stride`` bytes each, every one ending within ``size``: where a record's
+    header repeats the first's, so does its length, so the next one begins ``stride`` later.
+    """
+    pattern = data[position:position + width]
+    count, window = 1, 16
+    while True:
+        # Whole records only: the n-th begins at position + n stride and must end by size.
+        n = min(window, (size - position) // stride - count)
+        if n <= 0:
+            return count
+        same = np.all(_rows(data, position + stride * count, stride, n, width) == pattern,
+                      axis=1)
+        if not same.all():
+            return count + int(np.argmin(same))
+        count += n
+        if n < window:
+            return count
+        window *= 2
 
 
 def _read_whole(bag: pathlib.Path, pose_topic: str, events_topic: Optional[str],
@@ -507,9 +786,14 @@ def _read_whole(bag: pathlib.Path, pose_topic: str, events_topic: Optional[str],
         pose_conns, event_conns = _select(bag, connections, pose_topic, events_topic,
                                           events_required, target_topics)
         wanted = pose_conns + event_conns
-        decoded = _decode(bag, pose_conns, event_conns,
-                          ((conn, raw) for conn, _, raw in reader.messages(connections=wanted)),
-                          sum(conn.msgcount for conn in wanted), progress)
+        pose_ids = {conn.id for conn in pose_conns}
+        with _progress(bag, sum(conn.msgcount for conn in wanted), progress) as bar:
+            split = _chunked_messages(reader, wanted, pose_ids, bar)
+            if split is None:
+                bar.reset()
+                messages = ((conn, raw) for conn, _, raw in reader.messages(connections=wanted))
+                split = _split(_bar_over(bar, messages), pose_ids)
+        decoded = _decode(bag, pose_conns, event_conns, split)
     except BagError:
         raise
     except _DAMAGE_ERRORS as err:
@@ -623,12 +907,14 @@ def _read_salvaged(bag: pathlib.Path, pose_topic: str, events_topic: Optional[st
     wanted_ids = {conn.id for conn in pose_conns + event_conns}
     kept = [(conn, stamp, raw) for conn, stamp, raw in messages if conn.id in wanted_ids]
     try:
-        decoded = _decode(bag, pose_conns, event_conns, ((c, raw) for c, _, raw in kept),
-                          len(kept), progress)
+        with _progress(bag, len(kept), progress) as bar:
+            split = _split(_bar_over(bar, ((c, raw) for c, _, raw in kept)),
+                           {conn.id for conn in pose_conns})
+        decoded = _decode(bag, pose_conns, event_conns, split)
     except _DAMAGE_ERRORS as err:
         raise CorruptBagError(f'{bag}: cut off ({"; ".join(problems)}), and a message before '
                               f'the cut does not decode ({type(err).__name__}: {err})') from None
-    if not decoded[0]:
+    if not len(decoded[0]):
         raise CorruptBagError(f'{bag}: cut off before its first complete message on '
                               f"'{pose_conns[0].topic}' ({'; '.join(problems)}): there is "
                               'nothing to read')
@@ -739,15 +1025,14 @@ def read_recording(path: PathLike, *, pose_topic: str = DEFAULT_POSE_TOPIC,
 
 def _arrays(bag: pathlib.Path, read: _Messages) -> BagRecording:
     """Return the messages read as a BagRecording (sorted, deduplicated, whole-second base)."""
-    stamps = read.stamps
-    if not stamps:
+    if not len(read.stamps):
         raise BagError(f"{bag}: topic '{read.pose_conns[0].topic}' has no messages")
-    stamp_array = np.asarray(stamps, dtype=np.int64)
+    stamp_array = read.stamps
     # Receive order is not stamp order when a driver batches; repeated stamps carry no new time.
     order = np.argsort(stamp_array, kind='stable')
     stamp_array = stamp_array[order]
-    positions = np.asarray(read.xyz, dtype=float)[order]
-    orientations = np.asarray(read.quaternions, dtype=float).reshape(-1, 4)[order]
+    positions = read.xyz[order]
+    orientations = read.quaternions[order]
     keep = np.concatenate(([True], np.diff(stamp_array) > 0))
     # Relative to a whole second, in integer nanoseconds: float64 seconds since 1970 would keep
     # only 0.2 us.
