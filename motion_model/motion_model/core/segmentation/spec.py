@@ -344,6 +344,20 @@ class PhaseSpec:
         return [c for c in self.end if c.kind == kind]
 
 
+# PyYAML's safe loader with libyaml's parser where PyYAML has it (the same constructor, so the
+# same data, about ten times faster); on an error the pure-Python loader parses the text again
+# for its message, which shows the line.
+_FAST_SAFE_LOADER = getattr(yaml, 'CSafeLoader', yaml.SafeLoader)
+
+
+def safe_load(text: str) -> Any:
+    """Return the data of YAML ``text`` as ``yaml.safe_load`` does, parsed by libyaml if there."""
+    try:
+        return yaml.load(text, Loader=_FAST_SAFE_LOADER)  # noqa: S506 (a safe loader)
+    except yaml.YAMLError:
+        return yaml.safe_load(text)
+
+
 @dataclass(frozen=True)
 class TaskSpec:
     """
@@ -448,7 +462,7 @@ class TaskSpec:
     def from_yaml(cls, text: str, source: str = '<string>') -> TaskSpec:
         """Parse YAML text (``yaml.safe_load``) and check it; see :meth:`load`."""
         try:
-            data = yaml.safe_load(text)
+            data = safe_load(text)
         except yaml.YAMLError as error:
             raise TaskSpecError(f'task file {source!r}: not valid YAML: {error}') from None
         return cls.from_dict(data, source=source)
