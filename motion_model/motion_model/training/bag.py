@@ -680,16 +680,21 @@ class _Records:
         self.connmap = connmap
         self.pose_ids = pose_ids
         self.count = 0
-        # Per run: (log times, chunk offset, record positions) and the pose rows.
+        # Per chunk: the poses' log times, the chunk's offset, their records' places and rows.
         self.pose_keys: List[Tuple[NDArray[np.uint64], int, NDArray[np.intp]]] = []
         self.pose_rows: List[NDArray[np.uint8]] = []
+        self.pose_size: int | None = None       # the poses' bytes, if all have one size
+        self.mixed = False                      # poses of several sizes
         self.other_keys: List[Tuple[int, int, int]] = []
         self.others: List[Tuple[Connection, bytes]] = []
+        # Per kind of record (its first bytes), how many records its runs are first looked
+        # at for: a little more than its last run had (the poses' runs between two events).
+        self._guess: Dict[bytes, int] = {}
 
     def add_chunk(self, raw: bytes, chunk_offset: int, start: int, stop: int) -> bool:
         """Add a chunk's messages logged in [start, stop); False when a record does not parse."""
-        data = np.frombuffer(raw, dtype=np.uint8)
         position, size = 0, len(raw)
+        runs: List[Tuple[int, int, int]] = []   # the pose runs: (first body, stride, count)
         while position < size:
             if size - position < 9:
                 return False
@@ -700,29 +705,52 @@ class _Records:
                 return False
             # Records with this opcode, length (and channel) follow one another: a run.
             width = 11 if opcode == _MESSAGE_OPCODE else 9
-            count = _run_length(data, position, stride, width, size)
+            kind = raw[position:position + width]
+            count = _run_length(raw, position, stride, width, self._guess.get(kind, 16))
+            self._guess[kind] = max(16, count + count // 4)
             if opcode == _MESSAGE_OPCODE:
-                self._add_run(data, raw, position + 9, stride, count, chunk_offset, start,
-                              stop)
+                body = position + 9
+                conn = self.connmap.get(int.from_bytes(raw[body:body + 2], 'little'))
+                if conn is not None and conn.id in self.pose_ids:
+                    runs.append((body, stride, count))
+                elif conn is not None:
+                    self._add_others(conn, raw, body, stride, count, chunk_offset, start,
+                                     stop)
             position += stride * count
+        if runs:
+            self._add_poses(raw, runs, chunk_offset, start, stop)
         return True
 
-    def _add_run(self, data: NDArray[np.uint8], raw: bytes, body: int, stride: int, count: int,
-                 chunk_offset: int, start: int, stop: int) -> None:
-        conn = self.connmap.get(int.from_bytes(raw[body:body + 2], 'little'))
-        if conn is None:
+    def _add_poses(self, raw: bytes, runs: List[Tuple[int, int, int]], chunk_offset: int,
+                   start: int, stop: int) -> None:
+        """Add the pose records of a chunk's runs (views into ``raw``, copied once)."""
+        sizes = {stride - 9 - _MESSAGE_HEADER for _, stride, _ in runs}
+        if self.pose_size is not None:
+            sizes.add(self.pose_size)
+        if len(sizes) > 1:
+            self.mixed = True
             return
-        bodies = body + stride * np.arange(count)
-        log_times = _rows(data, body + 6, stride, count, 8).copy().view('<u8')[:, 0]
+        width = self.pose_size = sizes.pop()
+        log_times = np.concatenate([_rows(raw, body + 6, stride, count, 8)
+                                    for body, stride, count in runs]).view('<u8')[:, 0]
+        bodies = np.concatenate([body + stride * np.arange(count)
+                                 for body, stride, count in runs])
+        rows = np.concatenate([_rows(raw, body + _MESSAGE_HEADER, stride, count, width)
+                               for body, stride, count in runs])
         keep = (log_times >= start) & (log_times < stop)
-        bodies, log_times = bodies[keep], log_times[keep]
+        if not keep.all():
+            log_times, bodies, rows = log_times[keep], bodies[keep], rows[keep]
         self.count += bodies.size
-        if conn.id in self.pose_ids:
-            self.pose_keys.append((log_times, chunk_offset, bodies))
-            self.pose_rows.append(_rows(data, body + _MESSAGE_HEADER, stride, count,
-                                        stride - 9 - _MESSAGE_HEADER)[keep])
-        else:
-            for where, log_time in zip(bodies.tolist(), log_times.tolist()):
+        self.pose_keys.append((log_times, chunk_offset, bodies))
+        self.pose_rows.append(rows)
+
+    def _add_others(self, conn: Connection, raw: bytes, body: int, stride: int, count: int,
+                    chunk_offset: int, start: int, stop: int) -> None:
+        """Add the messages of a run on a connection that is not the poses', one by one."""
+        for where in range(body, body + stride * count, stride):
+            log_time = int.from_bytes(raw[where + 6:where + 14], 'little')
+            if start <= log_time < stop:
+                self.count += 1
                 self.other_keys.append((log_time, chunk_offset, where))
                 self.others.append((conn, raw[where + _MESSAGE_HEADER:where + stride - 9]))
 
@@ -730,43 +758,43 @@ class _Records:
         """Return the pose rows (None: not all of one size) and the others, in reading order."""
         others = [self.others[i] for i in sorted(range(len(self.others)),
                                                  key=self.other_keys.__getitem__)]
+        if self.mixed:
+            return None, others
         if not self.pose_rows:
             return np.zeros((0, 0), dtype=np.uint8), others
-        if len({rows.shape[1] for rows in self.pose_rows}) > 1:
-            return None, others
         log_times = np.concatenate([k[0] for k in self.pose_keys])
         offsets = np.concatenate([np.full(k[0].size, k[1]) for k in self.pose_keys])
         positions = np.concatenate([k[2] for k in self.pose_keys])
         order = np.lexsort((positions, offsets, log_times))
-        return np.concatenate(self.pose_rows)[order], others
+        rows = np.concatenate(self.pose_rows)
+        # Usually in order already (a recorder logs as it receives).
+        return (rows if np.all(order[1:] > order[:-1]) else rows[order]), others
 
 
-def _rows(data: NDArray[np.uint8], first: int, stride: int, count: int,
-          width: int) -> NDArray[np.uint8]:
-    """Return a read-only view of ``count`` rows of ``width`` bytes, ``stride`` apart.
+def _rows(raw: bytes, first: int, stride: int, count: int, width: int) -> NDArray[np.uint8]:
+    """Return a read-only view of ``count`` rows of ``width`` bytes of ``raw``, ``stride`` apart.
 
-    The caller has checked that the last row ends within ``data``.
+    numpy refuses rows that would end beyond ``raw``.
     """
-    return np.lib.stride_tricks.as_strided(data[first:], shape=(count, width),
-                                           strides=(stride, 1), writeable=False)
+    return np.ndarray((count, width), dtype=np.uint8, buffer=raw, offset=first,
+                      strides=(stride, 1))
 
 
-def _run_length(data: NDArray[np.uint8], position: int, stride: int, width: int,
-                size: int) -> int:
+def _run_length(raw: bytes, position: int, stride: int, width: int, guess: int) -> int:
     """Return how many records from ``position`` on begin with the first's ``width`` bytes.
 
-    Records of ``stride`` bytes each, every one ending within ``size``: where a record's
+    Records of ``stride`` bytes each, every one ending within ``raw``: where a record's
     header repeats the first's, so does its length, so the next one begins ``stride`` later.
+    ``guess`` records are looked at first (then twice as many, and so on).
     """
-    pattern = data[position:position + width]
-    count, window = 1, 16
+    pattern = np.frombuffer(raw, dtype=np.uint8, count=width, offset=position)
+    count, window = 1, guess
+    whole = (len(raw) - position) // stride      # the records that would end within raw
     while True:
-        # Whole records only: the n-th begins at position + n stride and must end by size.
-        n = min(window, (size - position) // stride - count)
+        n = min(window, whole - count)
         if n <= 0:
             return count
-        same = np.all(_rows(data, position + stride * count, stride, n, width) == pattern,
-                      axis=1)
+        same = (_rows(raw, position + stride * count, stride, n, width) == pattern).all(axis=1)
         if not same.all():
             return count + int(np.argmin(same))
         count += n
