@@ -430,6 +430,26 @@ def _localised(model: Any, demo: Tuple[ArrayLike, ArrayLike],
     return float(elapsed[peak] / elapsed[-1]), float(np.sqrt(energy[peak]))
 
 
+def _probe(model: Any, demos: Sequence[Tuple[ArrayLike, ArrayLike]],
+           conditions: FloatArray) -> Tuple[Any, bool]:
+    """Fit a copy of ``model`` for its coefficients; return it and whether it is the model's fit.
+
+    The coefficients (and N) do not depend on the ridge: where the model has one, the copy is
+    fitted without it first, which costs a least-squares solve instead of the ridge's search.
+    Where that cannot fit the conditions (too few demonstrations, or degenerate ones, for the
+    plain regression), the copy is fitted as the model is.
+    """
+    ridge = getattr(model, 'ridge', 0.0)
+    if not (isinstance(ridge, str) or ridge != 0.0):
+        return copy.deepcopy(model).fit(demos, conditions), True
+    plain = copy.deepcopy(model)
+    plain.ridge = 0.0
+    try:
+        return plain.fit(demos, conditions), False
+    except ModelError:
+        return copy.deepcopy(model).fit(demos, conditions), True
+
+
 def robust_fit(model: Any, demos: Sequence[Tuple[ArrayLike, ArrayLike]],
                conditions: ArrayLike, *, threshold: float = DEFAULT_THRESHOLD,
                max_fraction: float = DEFAULT_MAX_FRACTION, phase: str = '') -> RobustFit:
@@ -485,7 +505,7 @@ def robust_fit(model: Any, demos: Sequence[Tuple[ArrayLike, ArrayLike]],
         usable.append(i)
     kept_demos = [demos[i] for i in usable]
     # The model computes the coefficients (its N, given or chosen for a tolerance, its grid).
-    probe = copy.deepcopy(model).fit(kept_demos, cond[usable])
+    probe, final = _probe(model, kept_demos, cond[usable])
     training = getattr(probe, 'training', None)
     coefficients = getattr(training, 'coefficients', None)
     if coefficients is None:
@@ -497,7 +517,7 @@ def robust_fit(model: Any, demos: Sequence[Tuple[ArrayLike, ArrayLike]],
     index_map = np.asarray(usable, dtype=int)
     kept = [int(i) for i in index_map[screening.included]]
     if len(kept) == len(demos):
-        fitted = probe
+        fitted = probe if final else copy.deepcopy(model).fit(kept_demos, cond[usable])
     else:
         try:
             fitted = copy.deepcopy(model).fit([demos[i] for i in kept], cond[kept])
