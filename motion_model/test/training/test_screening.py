@@ -142,3 +142,43 @@ def test_model_given_is_not_changed(clean):
     model = _model()
     robust_fit(model, demos, conditions)
     assert not model.is_fitted
+
+
+def _ridge_model(ridge):
+    return PhaseModel(n_harmonics=8, variable_names=('x', 'z'), condition_names=CONDITIONS,
+                      name='out', ridge=ridge)
+
+
+@pytest.mark.parametrize('outliers', [False, True])
+def test_a_ridge_model_is_screened_as_and_fitted_once_as_the_model_is(clean, outliers):
+    # The coefficients are screened from a copy fitted without the ridge; the model returned is
+    # the ridge's fit on the kept demonstrations, and the screening is the same as on the
+    # ridge's own coefficients.
+    demos, conditions, _, _ = clean
+    if outliers:
+        extra, _ = _demos(2, seed=1)
+        bad = [_fumble(extra[0]), _glitch(extra[1])]
+        demos = demos + bad
+        conditions = np.vstack([conditions, [np.concatenate([y[0], y[-1]]) for _, y in bad]])
+    result = robust_fit(_ridge_model('auto'), demos, conditions, phase='out')
+    kept = list(result.included_indices)
+    assert kept == list(range(50))      # the two spoilt ones out, when there are any
+    direct = _ridge_model('auto').fit([demos[i] for i in kept], conditions[kept])
+    assert result.model.ridge == 'auto'
+    assert result.model.regression.tobytes() == direct.regression.tobytes()
+    assert result.model.ridge_strengths.tobytes() == direct.ridge_strengths.tobytes()
+    full = _ridge_model('auto').fit(demos, conditions)
+    expected = screen_coefficients(full.training.coefficients, conditions,
+                                   variable_names=('x', 'z'))
+    np.testing.assert_array_equal(result.screening.included, expected.included)
+    assert result.screening.distances.tobytes() == expected.distances.tobytes()
+
+
+def test_a_ridge_model_with_too_few_demonstrations_for_the_plain_regression_fits(clean):
+    # Three demonstrations for four conditions: the copy without the ridge cannot be fitted,
+    # so the ridge's own fit gives the coefficients, as before.
+    demos, conditions, _, _ = clean
+    result = robust_fit(_ridge_model('auto'), demos[:3], conditions[:3], phase='out')
+    direct = _ridge_model('auto').fit(demos[:3], conditions[:3])
+    assert result.included_indices == (0, 1, 2)
+    assert result.model.regression.tobytes() == direct.regression.tobytes()
