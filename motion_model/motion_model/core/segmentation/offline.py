@@ -66,8 +66,9 @@ _VECTORISED = (AccelerationBelow, PositionReached, EventCriterion, VelocitySignC
 # time slack (_TIME_EPS) could merge two samples, which array indices here never do.
 _MIN_SPACING_S = 4.0 * _TIME_EPS
 _MAX_TIME_S = float(2 ** 21)    # 24 days: a float time keeps 0.25 ns there
-# The first stretch of samples a speed criterion is scanned over; doubled until it fires.
-_SCAN = 512
+# The first stretch of samples a speed criterion is scanned over (at least; twice what the
+# phase's previous instance lasted); doubled until it fires.
+_SCAN = 64
 
 
 def segment_recording(spec: TaskSpec, times: ArrayLike, positions: ArrayLike,
@@ -223,6 +224,10 @@ class _Recording:
         # Per sample, the measured position, or the filter's estimate in place of a glitch.
         self.boundary = np.where(self.estimates.rejected[:, None], self.estimates.position, p)
         self._next: Dict[Tuple[str, int, int], IndexArray] = {}
+        # Per speed criterion (phase, number), the speed at every sample's window middle.
+        self._speeds: Dict[Tuple[int, int], FloatArray] = {}
+        # Per phase, the samples its last instance had (how far to scan a speed criterion).
+        self._lasted: Dict[str, int] = {}
 
     # -- the phase loop ---------------------------------------------------------------------
     def segments(self, synchronise: bool) -> List[Segment]:
@@ -240,6 +245,7 @@ class _Recording:
                 index = 0
             else:
                 out.append(self._segment(instance, criterion, end, len(out)))
+                self._lasted[instance.phase.name] = end - instance.start
                 if index + 1 == len(phases) and not self.spec.cyclic:
                     return out
                 index = (index + 1) % len(phases)
@@ -279,7 +285,7 @@ class _Recording:
         # A speed criterion is scanned up to the first sample another criterion fires on.
         bound = min(found)[0] if found else self.m - 1
         for number, criterion in speeds:
-            hit = self._speed_fires(instance, criterion, bound)
+            hit = self._speed_fires(instance, phase_index, number, criterion, bound)
             if hit is not None:
                 found.append((hit[0], number, criterion, hit[1]))
         if not found:
@@ -327,27 +333,39 @@ class _Recording:
             return int(fires[max(armed + 1, debounced)])
         raise SegmentationError(f'internal: criterion {criterion.kind!r} is not vectorised')
 
-    def _speed_fires(self, instance: _Instance, criterion: Union[SpeedAbove, SpeedBelow],
+    def _speed_fires(self, instance: _Instance, phase_index: int, number: int,
+                     criterion: Union[SpeedAbove, SpeedBelow],
                      bound: int) -> Optional[Tuple[int, int]]:
         """Return (the sample a speed criterion fires on, the sample it ends the phase on).
 
-        Looks at the samples from the instance's first up to ``bound``.
+        Looks at the samples from the instance's first up to ``bound``, in stretches that
+        double (what it finds does not depend on them: the hold is causal).
         """
         first = instance.first
-        stop = min(first + _SCAN, bound + 1)
+        speeds = self._speeds.get((phase_index, number))
+        if speeds is None:
+            if self.estimates.centre_velocity is None:
+                raise SegmentationError('internal: a speed criterion without the centre '
+                                        'velocity')
+            with np.errstate(all='ignore'):     # samples never judged may be anything
+                speeds = _speed(criterion, instance.phase, self.estimates.centre_velocity)
+            self._speeds[(phase_index, number)] = speeds
+        scan = max(_SCAN, 2 * self._lasted.get(instance.phase.name, 0))
+        stop = min(first + scan, bound + 1)
         while first < stop:
-            hit = self._speed_scan(instance, criterion, stop)
+            hit = self._speed_scan(instance, criterion, speeds, stop)
             if hit is not None or stop > bound:
                 return hit
             stop = min(first + 2 * (stop - first), bound + 1)
         return None
 
     def _speed_scan(self, instance: _Instance, criterion: Union[SpeedAbove, SpeedBelow],
-                    stop: int) -> Optional[Tuple[int, int]]:
-        """Run the speed hold over the samples [first, stop) (see the module docstring)."""
+                    speeds: FloatArray, stop: int) -> Optional[Tuple[int, int]]:
+        """Run the speed hold over the samples [first, stop) (see the module docstring).
+
+        ``speeds`` is the criterion's speed at every sample's window middle.
+        """
         estimates, first, t = self.estimates, instance.first, self.t
-        if estimates.centre_velocity is None:
-            raise SegmentationError('internal: a speed criterion without the centre velocity')
         ready = estimates.ready[first:stop]
         looked = np.flatnonzero(ready)              # samples whose window middle is looked at
         if looked.size == 0:
@@ -360,7 +378,7 @@ class _Recording:
             return None
         middle = estimates.centre_index[first + judged]
         samples = first + judged
-        speed = _speed(criterion, instance.phase, estimates.centre_velocity[samples])
+        speed = speeds[samples]
         elapsed = t[samples] - t[instance.start]
         debounced = (elapsed - (t[samples] - t[middle])
                      >= instance.phase.min_duration_s - _TIME_EPS)
