@@ -4,7 +4,7 @@ Given a recording, a template (:mod:`.template`: the task with a learn slot in s
 ``end``) and the labelled segments of a few cycles (:mod:`.labels`), :func:`learn_task` chooses
 for every slot one criterion, among the kinds the slot lists and within their bounds, such that
 the phase state machine ends each labelled segment on its labelled sample. The task file it
-returns is then run over the whole recording by :func:`~.machine.segment_recording`, the
+returns is then run over the whole recording by :func:`~.offline.segment_recording`, the
 machine the nodes run, and :func:`score_boundaries` compares its boundaries with the labels
 (and with any other truth, such as a simulator's).
 
@@ -95,7 +95,7 @@ class Signals:
         The filter's velocity there [m/s].
     events : dict of str to ndarray of int
         Event name -> the samples it comes with (each event with the first sample at or after
-        its time, as :func:`~.machine.segment_recording` feeds it).
+        its time, as :func:`~.offline.segment_recording` feeds it).
     targets : dict of str to list of (int, ndarray)
         Runtime target -> ``(first sample it holds at, point (3,) [m])``, in order.
 
@@ -133,7 +133,7 @@ def compute_signals(filter_spec: FilterSpec, times: ArrayLike, positions: ArrayL
     positions : array_like, shape (m, 3)
         [m].
     events : sequence of tuples
-        ``(time [s], name, ...)``, as :func:`~.machine.segment_recording` takes them.
+        ``(time [s], name, ...)``, as :func:`~.offline.segment_recording` takes them.
     targets : sequence of tuples
         ``(time [s], name, point (3,) [m])``, likewise.
 
@@ -868,7 +868,7 @@ def score_boundaries(segments: Sequence[Segment], times: ArrayLike,
     Parameters
     ----------
     segments : sequence of Segment
-        From :func:`~.machine.segment_recording` over the whole recording (sample numbers
+        From :func:`~.offline.segment_recording` over the whole recording (sample numbers
         count from its first sample).
     times : array_like, shape (m,)
         The recording's sample times [s].
