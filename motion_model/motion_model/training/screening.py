@@ -430,6 +430,10 @@ def _localised(model: Any, demo: Tuple[ArrayLike, ArrayLike],
     return float(elapsed[peak] / elapsed[-1]), float(np.sqrt(energy[peak]))
 
 
+# The tau grid a demonstration is resampled onto when only resample's checks are wanted.
+_CHECK_GRID = np.zeros(1)
+
+
 def _probe(model: Any, demos: Sequence[Tuple[ArrayLike, ArrayLike]],
            conditions: FloatArray) -> Tuple[Any, bool]:
     """Fit a copy of ``model`` for its coefficients; return it and whether it is the model's fit.
@@ -493,7 +497,8 @@ def robust_fit(model: Any, demos: Sequence[Tuple[ArrayLike, ArrayLike]],
     usable: List[int] = []
     for i, (t, y) in enumerate(demos):
         try:
-            resample(t, y, n_samples, f"phase '{phase}', demonstration {i}")
+            # Only its checks: the model resamples what it fits.
+            resample(t, y, n_samples, f"phase '{phase}', demonstration {i}", grid=_CHECK_GRID)
         except DemonstrationError as err:
             exclusions.append(Exclusion(index=i, kind='unusable', message=str(err)))
             continue
