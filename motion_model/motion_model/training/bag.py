@@ -24,17 +24,19 @@ import pathlib
 import sqlite3
 import struct
 import sys
-from typing import Any, Dict, Iterable, Iterator, List, NamedTuple, Sequence, Set
+from typing import Any, Dict, Iterable, Iterator, List, NamedTuple, Sequence
 from typing import Tuple
 import warnings
 
 import apsw
 from motion_model.training import salvage
+from motion_model.training.bag_chunks import (chunked_messages, pose_fields, Poses, Split,
+                                              split_messages)
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from rosbags.interfaces import Connection, MessageDefinitionFormat
 from rosbags.rosbag2 import CompressionFormat, CompressionMode, Reader, ReaderError
-from rosbags.rosbag2 import storage_mcap, StoragePlugin, Writer, WriterError
+from rosbags.rosbag2 import StoragePlugin, Writer, WriterError
 from rosbags.serde import SerdeError
 from rosbags.typesys import get_types_from_idl, get_types_from_msg, get_typestore, Stores
 from rosbags.typesys import TypesysError
@@ -380,7 +382,7 @@ def _find_connections(path: pathlib.Path, connections: Sequence[Connection], top
 
 
 # The types a PoseStamped is made of: where a bag defines them as ROS 2 does, its messages
-# have the layout _pose_fields reads.
+# have the layout bag_chunks.pose_fields reads.
 _POSE_PARTS = (POSE_TYPE, 'std_msgs/msg/Header', 'builtin_interfaces/msg/Time',
                'geometry_msgs/msg/Pose', 'geometry_msgs/msg/Point', 'geometry_msgs/msg/Quaternion')
 Definitions = Tuple[Tuple[str, MessageDefinitionFormat, str], ...]
@@ -464,16 +466,13 @@ def _select(bag: pathlib.Path, connections: Sequence[Connection], pose_topic: st
     return pose_conns, event_conns
 
 
-#: Pose messages decoded: the stamps (k,) [ns], positions and orientations (k, 7) (x y z, then
-#: the quaternion's x y z w), the first message's frame_id.
-_Poses = Tuple[NDArray[np.int64], FloatArray, str | None]
 _Decoded = Tuple[NDArray[np.int64], FloatArray, FloatArray,
                  List[Tuple[int, str, FloatArray, FloatArray]], List[Tuple[int, str, FloatArray]],
                  str | None]
 
 
 def _decode(bag: pathlib.Path, pose_conns: List[Connection], event_conns: List[Connection],
-            split: _Split) -> _Decoded:
+            split: Split) -> _Decoded:
     """Decode pose, event and target messages.
 
     Returns stamps [ns], positions, orientations, events, targets and the first frame_id.
@@ -514,14 +513,14 @@ def _progress(bag: pathlib.Path, total: int, progress: bool | None) -> Any:
 
 
 def _decode_poses(store: Typestore, raws: NDArray[np.uint8] | List[bytes],
-                  standard: bool) -> _Poses:
+                  standard: bool) -> Poses:
     """Return the stamps [ns], the positions and orientations (k, 7) and the first frame_id.
 
-    All at once (:func:`_pose_fields`) when the bag defines PoseStamped as ROS 2 does
+    All at once (:func:`.bag_chunks.pose_fields`) when the bag defines PoseStamped as ROS 2 does
     (``standard``) and the messages share a layout, else message by message with rosbags,
     which raises a ``SerdeError`` on a malformed one.
     """
-    fields = _pose_fields(raws) if standard else None
+    fields = pose_fields(raws) if standard else None
     if fields is not None:
         return fields
     if isinstance(raws, np.ndarray):
@@ -540,268 +539,6 @@ def _decode_poses(store: Typestore, raws: NDArray[np.uint8] | List[bytes],
     return stamps, values, frame_id
 
 
-def _pose_fields(raws: NDArray[np.uint8] | List[bytes]) -> _Poses | None:
-    """Read the fields of little-endian CDR ``PoseStamped`` messages of one layout with numpy.
-
-    The layout: a 4-byte encapsulation header (0, 1: little-endian CDR), the stamp (int32 sec,
-    uint32 nanosec), the frame_id (uint32 length with its NUL, the bytes, the NUL), padding to
-    8 bytes (counted after the header), seven float64 (position x y z, orientation x y z w),
-    at most 3 bytes of padding. ``raws`` is the messages' bytes, or their rows when they have
-    one size. Returns None unless every message is exactly that with the same valid frame_id,
-    so that anything rosbags would refuse, or read otherwise, is left to it.
-    """
-    if not len(raws):
-        return np.zeros(0, dtype=np.int64), np.zeros((0, 7)), None
-    if isinstance(raws, np.ndarray):
-        data = raws
-    else:
-        if any(len(raw) != len(raws[0]) for raw in raws):
-            return None
-        data = np.frombuffer(b''.join(raws), dtype=np.uint8).reshape(len(raws), -1)
-    size = data.shape[1]
-    if size < 16:
-        return None
-    length = int.from_bytes(data[0, 12:16].tobytes(), 'little')
-    offset = 4 + (12 + length + 7) // 8 * 8     # position.x
-    if length < 1 or not offset + 56 <= size <= offset + 59:
-        return None
-    header = data[:, :16].copy()
-    name = data[:, 16:16 + length]
-    if not (np.all(header[:, :2] == (0, 1)) and np.all(header[:, 12:16].view('<u4') == length)
-            and name[0, -1] == 0 and np.all(name == name[0])):
-        return None
-    try:
-        frame_id = bytes(name[0, :-1]).decode()
-    except UnicodeDecodeError:
-        return None
-    stamps = (header[:, 4:8].view('<i4')[:, 0].astype(np.int64) * 1_000_000_000
-              + header[:, 8:12].view('<u4')[:, 0].astype(np.int64))
-    values = data[:, offset:offset + 56].copy().view('<f8').astype(float)
-    return stamps, values, frame_id
-
-
-_RECORD_HEADER = struct.Struct('<BQ')      # mcap: opcode, length
-_MESSAGE_OPCODE = 0x05
-# A message record: channel (uint16), sequence (uint32), log and publish time (uint64), data.
-_MESSAGE_HEADER = 22
-
-
-class _Split(NamedTuple):
-    """The messages read, in reading order: the poses' bytes apart from the others'."""
-
-    poses: NDArray[np.uint8] | List[bytes]     # (k, size) when all have one size
-    others: List[Tuple[Connection, bytes]]
-
-
-def _split(messages: Iterable[Tuple[Connection, bytes]], pose_ids: Set[int]) -> _Split:
-    """Return ``messages`` (connection, bytes) as a :class:`_Split`."""
-    poses: List[bytes] = []
-    others: List[Tuple[Connection, bytes]] = []
-    for conn, raw in messages:
-        if conn.id in pose_ids:
-            poses.append(raw)
-        else:
-            others.append((conn, raw))
-    return _Split(poses, others)
-
-
-def _same_connection(stored: Connection, wanted: Connection) -> bool:
-    """Apply rosbags' rule for a storage file's connection being one of the bag's."""
-    return (wanted.topic == stored.topic and wanted.msgtype == stored.msgtype
-            and wanted.ext == stored.ext
-            and (not stored.digest or not wanted.digest or wanted.digest == stored.digest))
-
-
-def _chunked_messages(reader: Reader, wanted: Sequence[Connection], pose_ids: Set[int],
-                      bar: Any) -> _Split | None:
-    """Return what ``reader.messages(connections=wanted)`` yields, for chunked mcap files.
-
-    The same messages in the same order (by log time, then chunk, then place in the chunk),
-    read with rosbags' chunk index and decompression (sizes and CRCs checked), the chunks'
-    records with array operations instead of a Python step each. The chunks are decompressed
-    in the order rosbags' merge decompresses them (by their first log time), so a damaged
-    one raises the error rosbags raises. None when a file is not an indexed, chunked mcap,
-    its index lists a chunk twice, or a record does not parse: then rosbags' reader reads the
-    bag (and says what is wrong with it).
-    """
-    storage = reader.storage
-    files = getattr(storage, 'storages', None)
-    mapped = files is not None
-    if files is None:
-        files = [storage]
-    elif getattr(storage.metadata, 'compression_mode', '') == 'message':
-        return None
-    poses: List[NDArray[np.uint8]] = []
-    others: List[Tuple[Connection, bytes]] = []
-    for file in files:
-        if not isinstance(file, storage_mcap.McapReader) or not file.chunks or not file.bio:
-            return None
-        if mapped:
-            connmap = {stored.id: conn for stored in file.connections
-                       for conn in [next((c for c in wanted if _same_connection(stored, c)),
-                                         None)] if conn is not None}
-        else:
-            connmap = {conn.id: conn for conn in wanted}
-        if not connmap:
-            continue
-        chunks = [chunk for chunk in file.chunks
-                  if any(chunk.channel_count.get(cid, 0) for cid in connmap)]
-        if len({chunk.chunk_start_offset for chunk in chunks}) < len(chunks):
-            return None     # rosbags' merge would order the copies' messages otherwise
-        records = _Records(connmap, pose_ids)
-        for chunk in sorted(chunks, key=lambda chunk: chunk.message_start_time):
-            file.bio.seek(chunk.chunk_start_offset + 9 + 24)
-            crc = int.from_bytes(storage_mcap.read_exact(file.bio, 4), 'little')
-            file.bio.seek(chunk.chunk_start_offset + 9 + 40 + len(chunk.compression))
-            raw = storage_mcap.decompress(
-                storage_mcap.read_exact(file.bio, chunk.compressed_size), chunk.compression,
-                chunk.uncompressed_size, crc)
-            before = records.count
-            if not records.add_chunk(raw, chunk.chunk_start_offset, chunk.message_start_time,
-                                     chunk.message_end_time + 1):
-                return None
-            bar.update(records.count - before)
-        pose_rows, other_messages = records.in_order()
-        if pose_rows is None:
-            return None
-        if len(pose_rows):
-            poses.append(pose_rows)
-        others += other_messages
-    if len({rows.shape[1] for rows in poses}) > 1:
-        return _Split([bytes(row) for rows in poses for row in rows], others)
-    return _Split(np.concatenate(poses) if poses else [], others)
-
-
-class _Records:
-    """The messages of one mcap file's chunks, gathered run by run of like records."""
-
-    def __init__(self, connmap: Dict[int, Connection], pose_ids: Set[int]) -> None:
-        self.connmap = connmap
-        self.pose_ids = pose_ids
-        self.count = 0
-        # Per chunk: the poses' log times, the chunk's offset, their records' places and rows.
-        self.pose_keys: List[Tuple[NDArray[np.uint64], int, NDArray[np.intp]]] = []
-        self.pose_rows: List[NDArray[np.uint8]] = []
-        self.pose_size: int | None = None       # the poses' bytes, if all have one size
-        self.mixed = False                      # poses of several sizes
-        self.other_keys: List[Tuple[int, int, int]] = []
-        self.others: List[Tuple[Connection, bytes]] = []
-        # Per kind of record (its first bytes), how many records its runs are first looked
-        # at for: a little more than its last run had (the poses' runs between two events).
-        self._guess: Dict[bytes, int] = {}
-
-    def add_chunk(self, raw: bytes, chunk_offset: int, start: int, stop: int) -> bool:
-        """Add a chunk's messages logged in [start, stop); False when a record does not parse."""
-        position, size = 0, len(raw)
-        runs: List[Tuple[int, int, int]] = []   # the pose runs: (first body, stride, count)
-        while position < size:
-            if size - position < 9:
-                return False
-            opcode, length = _RECORD_HEADER.unpack_from(raw, position)
-            stride = 9 + length
-            if position + stride > size or (opcode == _MESSAGE_OPCODE
-                                            and length < _MESSAGE_HEADER):
-                return False
-            # Records with this opcode, length (and channel) follow one another: a run.
-            width = 11 if opcode == _MESSAGE_OPCODE else 9
-            kind = raw[position:position + width]
-            count = _run_length(raw, position, stride, width, self._guess.get(kind, 16))
-            self._guess[kind] = max(16, count + count // 4)
-            if opcode == _MESSAGE_OPCODE:
-                body = position + 9
-                conn = self.connmap.get(int.from_bytes(raw[body:body + 2], 'little'))
-                if conn is not None and conn.id in self.pose_ids:
-                    runs.append((body, stride, count))
-                elif conn is not None:
-                    self._add_others(conn, raw, body, stride, count, chunk_offset, start,
-                                     stop)
-            position += stride * count
-        if runs:
-            self._add_poses(raw, runs, chunk_offset, start, stop)
-        return True
-
-    def _add_poses(self, raw: bytes, runs: List[Tuple[int, int, int]], chunk_offset: int,
-                   start: int, stop: int) -> None:
-        """Add the pose records of a chunk's runs (views into ``raw``, copied once)."""
-        sizes = {stride - 9 - _MESSAGE_HEADER for _, stride, _ in runs}
-        if self.pose_size is not None:
-            sizes.add(self.pose_size)
-        if len(sizes) > 1:
-            self.mixed = True
-            return
-        width = self.pose_size = sizes.pop()
-        log_times = np.concatenate([_rows(raw, body + 6, stride, count, 8)
-                                    for body, stride, count in runs]).view('<u8')[:, 0]
-        bodies = np.concatenate([body + stride * np.arange(count)
-                                 for body, stride, count in runs])
-        rows = np.concatenate([_rows(raw, body + _MESSAGE_HEADER, stride, count, width)
-                               for body, stride, count in runs])
-        keep = (log_times >= start) & (log_times < stop)
-        if not keep.all():
-            log_times, bodies, rows = log_times[keep], bodies[keep], rows[keep]
-        self.count += bodies.size
-        self.pose_keys.append((log_times, chunk_offset, bodies))
-        self.pose_rows.append(rows)
-
-    def _add_others(self, conn: Connection, raw: bytes, body: int, stride: int, count: int,
-                    chunk_offset: int, start: int, stop: int) -> None:
-        """Add the messages of a run on a connection that is not the poses', one by one."""
-        for where in range(body, body + stride * count, stride):
-            log_time = int.from_bytes(raw[where + 6:where + 14], 'little')
-            if start <= log_time < stop:
-                self.count += 1
-                self.other_keys.append((log_time, chunk_offset, where))
-                self.others.append((conn, raw[where + _MESSAGE_HEADER:where + stride - 9]))
-
-    def in_order(self) -> Tuple[NDArray[np.uint8] | None, List[Tuple[Connection, bytes]]]:
-        """Return the pose rows (None: not all of one size) and the others, in reading order."""
-        others = [self.others[i] for i in sorted(range(len(self.others)),
-                                                 key=self.other_keys.__getitem__)]
-        if self.mixed:
-            return None, others
-        if not self.pose_rows:
-            return np.zeros((0, 0), dtype=np.uint8), others
-        log_times = np.concatenate([k[0] for k in self.pose_keys])
-        offsets = np.concatenate([np.full(k[0].size, k[1]) for k in self.pose_keys])
-        positions = np.concatenate([k[2] for k in self.pose_keys])
-        order = np.lexsort((positions, offsets, log_times))
-        rows = np.concatenate(self.pose_rows)
-        # Usually in order already (a recorder logs as it receives).
-        return (rows if np.all(order[1:] > order[:-1]) else rows[order]), others
-
-
-def _rows(raw: bytes, first: int, stride: int, count: int, width: int) -> NDArray[np.uint8]:
-    """Return a read-only view of ``count`` rows of ``width`` bytes of ``raw``, ``stride`` apart.
-
-    numpy refuses rows that would end beyond ``raw``.
-    """
-    return np.ndarray((count, width), dtype=np.uint8, buffer=raw, offset=first,
-                      strides=(stride, 1))
-
-
-def _run_length(raw: bytes, position: int, stride: int, width: int, guess: int) -> int:
-    """Return how many records from ``position`` on begin with the first's ``width`` bytes.
-
-    Records of ``stride`` bytes each, every one ending within ``raw``: where a record's
-    header repeats the first's, so does its length, so the next one begins ``stride`` later.
-    ``guess`` records are looked at first (then twice as many, and so on).
-    """
-    pattern = np.frombuffer(raw, dtype=np.uint8, count=width, offset=position)
-    count, window = 1, guess
-    whole = (len(raw) - position) // stride      # the records that would end within raw
-    while True:
-        n = min(window, whole - count)
-        if n <= 0:
-            return count
-        same = (_rows(raw, position + stride * count, stride, n, width) == pattern).all(axis=1)
-        if not same.all():
-            return count + int(np.argmin(same))
-        count += n
-        if n < window:
-            return count
-        window *= 2
-
-
 def _read_whole(bag: pathlib.Path, pose_topic: str, events_topic: str | None,
                 events_required: bool, progress: bool | None,
                 target_topics: Sequence[str] = ()) -> _Messages:
@@ -815,11 +552,11 @@ def _read_whole(bag: pathlib.Path, pose_topic: str, events_topic: str | None,
         wanted = pose_conns + event_conns
         pose_ids = {conn.id for conn in pose_conns}
         with _progress(bag, sum(conn.msgcount for conn in wanted), progress) as bar:
-            split = _chunked_messages(reader, wanted, pose_ids, bar)
+            split = chunked_messages(reader, wanted, pose_ids, bar)
             if split is None:
                 bar.reset()
                 messages = ((conn, raw) for conn, _, raw in reader.messages(connections=wanted))
-                split = _split(_bar_over(bar, messages), pose_ids)
+                split = split_messages(_bar_over(bar, messages), pose_ids)
         decoded = _decode(bag, pose_conns, event_conns, split)
     except BagError:
         raise
@@ -935,8 +672,8 @@ def _read_salvaged(bag: pathlib.Path, pose_topic: str, events_topic: str | None,
     kept = [(conn, stamp, raw) for conn, stamp, raw in messages if conn.id in wanted_ids]
     try:
         with _progress(bag, len(kept), progress) as bar:
-            split = _split(_bar_over(bar, ((c, raw) for c, _, raw in kept)),
-                           {conn.id for conn in pose_conns})
+            split = split_messages(_bar_over(bar, ((c, raw) for c, _, raw in kept)),
+                                   {conn.id for conn in pose_conns})
         decoded = _decode(bag, pose_conns, event_conns, split)
     except _DAMAGE_ERRORS as err:
         raise CorruptBagError(f'{bag}: cut off ({"; ".join(problems)}), and a message before '

@@ -62,7 +62,7 @@ def rosbags_read(path, topics, store=None):
 def ours(path, targets=()):
     """Return what the project's read decodes, and the ways it took (fast or rosbags')."""
     taken = []
-    chunked, fields = bag._chunked_messages, bag._pose_fields
+    chunked, fields = bag.chunked_messages, bag.pose_fields
 
     def spy_chunked(*args):
         found = chunked(*args)
@@ -74,11 +74,11 @@ def ours(path, targets=()):
         taken.append('cdr' if found is not None else 'rosbags deserialiser')
         return found
     try:
-        bag._chunked_messages, bag._pose_fields = spy_chunked, spy_fields
+        bag.chunked_messages, bag.pose_fields = spy_chunked, spy_fields
         read = bag._read_whole(pathlib.Path(path), POSE_TOPIC, 'events', False, False,
                                targets)
     finally:
-        bag._chunked_messages, bag._pose_fields = chunked, fields
+        bag.chunked_messages, bag.pose_fields = chunked, fields
     events = [(s, name, tuple(p.tolist()), tuple(v.tolist()))
               for s, name, p, v in read.events_raw]
     return Read(read.stamps, np.hstack([read.xyz, read.quaternions]), events,
