@@ -146,3 +146,14 @@ def test_the_readmes_sample_output_is_a_recorded_runs():
     record = records.read(RESULTS / 'demo_planar_4hogs.json')
     tail = record['data']['runs'][0]['output_tail']
     assert block == [line for line in tail if line.startswith(('target:', 'cpu time:', 'demo:'))]
+
+
+def test_a_record_keeps_no_output_line_that_names_a_path_of_this_machine():
+    lines = ['demo: catches 20/20, tracking rms 1.5 mm', 'started (logs in /tmp/x/run0/logs)',
+             'robot_description_file=/opt/ros/panda.urdf, base_link=panda_link0',
+             'target: shape distance: 2.6 mm (target: at most 1.5 x): met']
+    assert record_runs.shown(lines) == [lines[0], lines[3]]
+    for path in sorted(RESULTS.glob('*.json')):
+        for run in records.read(path)['data'].get('runs', []):
+            tail = run.get('output_tail', [])
+            assert record_runs.shown(tail) == tail, path.name

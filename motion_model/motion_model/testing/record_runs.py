@@ -19,6 +19,7 @@ import argparse
 import json
 import os
 import pathlib
+import re
 import shlex
 import subprocess
 import sys
@@ -27,10 +28,12 @@ from typing import Any, Sequence
 
 from motion_model.testing import records
 
-__all__ = ['figures', 'register_cli', 'run']
+__all__ = ['figures', 'register_cli', 'run', 'shown']
 
 #: Lines of each run's output kept in the record (its last: targets, CPU, the summary).
 OUTPUT_TAIL = 12
+#: An absolute path in a line of output (after a space, '=', '(' or at the start).
+_ABSOLUTE_PATH = re.compile(r'(?:^|[\s=(:])/[\w.-]+/')
 
 #: What a demo's figures depend on: a commit to these makes a record of runs stale.
 MEASURES = ('motion_model/motion_model', 'motion_model/config', 'motion_model/urdf',
@@ -76,6 +79,15 @@ def figures(runs: Sequence[dict[str, Any]]) -> dict[str, str]:
     return out
 
 
+def shown(lines: Sequence[str]) -> list[str]:
+    """Return the output lines a record may keep: none that names a path of this machine.
+
+    A committed record is read on other machines; the lines naming the logs' directory or the
+    URDF's place in the virtual environment say nothing there.
+    """
+    return [line for line in lines if not _ABSOLUTE_PATH.search(line)]
+
+
 def _one_run(root: pathlib.Path, demo_args: Sequence[str], out: pathlib.Path,
              hogs: int) -> dict[str, Any]:
     """Run the demo once beside ``hogs`` CPU-bound processes; return its summary."""
@@ -98,7 +110,7 @@ def _one_run(root: pathlib.Path, demo_args: Sequence[str], out: pathlib.Path,
     document = json.loads(summary.read_text(encoding='utf-8'))
     document['exit_code'] = done.returncode
     # What a newcomer sees at the end of a run (the README shows it): the summary lines.
-    document['output_tail'] = done.stdout.splitlines()[-OUTPUT_TAIL:]
+    document['output_tail'] = shown(done.stdout.splitlines()[-OUTPUT_TAIL:])
     return document
 
 
