@@ -5,15 +5,22 @@ A page quotes a figure as ``[text](docs/results/<record>.json#<key>)``
 """
 
 import json
+import math
+import os
 import pathlib
 import subprocess
+import sys
 
+from motion_model.demo import reaching
 from motion_model.testing import record_runs, records
+import numpy as np
 import pytest
 
 REPO = pathlib.Path(__file__).resolve().parents[2]
 RESULTS = REPO / 'docs' / 'results'
 PAGES = [REPO / 'README.md', *sorted((REPO / 'docs').glob('*.md'))]
+#: The records of demo runs (their data: each run's demo_summary.json).
+RUN_RECORDS = sorted(RESULTS.glob('demo_*.json')) + sorted(RESULTS.glob('reaching_*.json'))
 
 
 def _quotes():
@@ -157,3 +164,135 @@ def test_a_record_keeps_no_output_line_that_names_a_path_of_this_machine():
         for run in records.read(path)['data'].get('runs', []):
             tail = run.get('output_tail', [])
             assert record_runs.shown(tail) == tail, path.name
+
+
+def _reach(number, jumped, end_error, pass_error, end_speed, peak, latency=math.nan,
+           compute=math.nan, rmse=math.nan, correlation=math.nan):
+    t = np.linspace(0.0, 1.0, 11)
+    return reaching.ReachResult(number, jumped, end_error, end_speed, pass_error, latency,
+                                compute, peak, rmse, correlation,
+                                peak / 0.9 if jumped else math.nan, t, np.zeros(11),
+                                np.zeros(11) if jumped else None)
+
+
+#: Four reaches, the second and the fourth with a target jump.
+REACHES = [_reach(1, False, 0.010, 0.0004, 0.05, 0.80),
+           _reach(2, True, 0.030, 0.0010, 0.20, 1.00, 0.000, 0.020, 0.015, 0.90),
+           _reach(3, False, 0.020, 0.0002, 0.10, 0.90),
+           _reach(4, True, 0.040, 0.0006, 0.30, 1.10, 0.004, 0.030, 0.025, 0.50)]
+DEMO_PEAKS = np.array([1.0, 1.2, 1.1])
+
+
+def _reaching_run(results=REACHES, wall=0.0, **common):
+    """Return a reaching run's summary as the demo writes it (demo.run._save_summary)."""
+    shifted = [r._replace(compute_s=r.compute_s + wall) for r in results]
+    return {'task': 'reaching', 'task_name': 'reaching', 'robot': 'panda', 'seed': 0,
+            'mode': 'trajectory', 'lockstep': True, 'cycles': 4, 'refused_phases': 0,
+            'simulated_time': 20.0, **reaching.run_figures(shifted, DEMO_PEAKS),
+            'cpu_seconds': {'lockstep loop': 12.0 + 100 * wall, 'demo': 30.0},
+            'run_time': 20.0, 'load_average': 1.5, 'success': True, **common}
+
+
+def test_a_reaching_runs_figures_are_its_reaches_medians_and_extremes():
+    figures = reaching.run_figures(REACHES, DEMO_PEAKS)
+    assert figures['reaches'] == 4 and figures['jumps'] == 2
+    assert figures['end_error'] == pytest.approx({'median': 0.025, 'max': 0.040})
+    assert figures['reach_end'] == pytest.approx({'error_median': 0.0005, 'error_max': 0.0010,
+                                                  'speed_median': 0.15, 'speed_max': 0.30})
+    # The peak speed only of the reaches without a jump: 0.80 and 0.90 against 1.1.
+    assert figures['peak_speed'] == pytest.approx({'reaches': 2, 'median': 0.85,
+                                                   'demonstrated': 1.1, 'ratio': 0.85 / 1.1})
+    assert figures['jump_latency'] == pytest.approx({
+        'simulated_median': 0.002, 'simulated_max': 0.004, 'wall_median': 0.025,
+        'wall_max': 0.030})
+    assert figures['person'] == pytest.approx({'rmse_median': 0.020, 'rmse_max': 0.025,
+                                               'correlation_median': 0.70,
+                                               'correlation_min': 0.50})
+    lines = reaching.summary_lines(figures)
+    assert 'median 25.0 mm, max 40.0 mm over 4 reaches' in lines[0]
+    assert 'over 2 reaches without a jump, the demonstrations 1.10 m/s: ratio 0.77' in lines[1]
+    assert lines[2].startswith('target jumps: 2; corrected plan after median 2 ms')
+    assert 'rmse median 20.0 mm (max 25.0), speed profiles r median 0.70 (min 0.50)' in lines[2]
+
+
+def test_a_reaching_run_without_jumps_or_a_replan_has_none_of_their_figures():
+    plain = reaching.run_figures([REACHES[0], REACHES[2]], DEMO_PEAKS)
+    assert plain['jumps'] == 0 and plain['jump_latency'] is None and plain['person'] is None
+    assert not any(line.startswith('target jumps') for line in reaching.summary_lines(plain))
+    # A jump never replanned: its latency is no number, and the file keeps no NaN.
+    lost = reaching.run_figures([REACHES[1]._replace(latency_s=math.nan)], np.array([]))
+    assert lost['jump_latency']['simulated_median'] is None and lost['peak_speed'] is None
+    json.dumps(lost, allow_nan=False)
+    assert reaching.run_figures([], DEMO_PEAKS) == {'reaches': 0, 'jumps': 0}
+    assert reaching.summary_lines({'reaches': 0, 'jumps': 0}) == ['reaching: no reach finished']
+
+
+def test_figures_of_reaching_runs_are_their_spread_and_no_juggling_figure():
+    quoted = record_runs.figures([_reaching_run(), _reaching_run(wall=0.010, load_average=2.5),
+                                  {'failed': 'exit 1: boom'}])
+    assert quoted['runs'] == '3' and quoted['failed-runs'] == '1'
+    assert quoted['reaches'] == '4/4 in each' and quoted['jumps'] == '2'
+    # What the lockstep loop measures in simulated time: one value over runs of one seed.
+    assert quoted['end-error'] == '25.0 mm' and quoted['end-error-max'] == '40.0 mm'
+    assert quoted['reach-end-error'] == '0.5 mm' and quoted['reach-end-speed'] == '0.15 m/s'
+    assert quoted['peak-speed'] == '0.85 m/s' and quoted['peak-speed-ratio'] == '0.77'
+    assert quoted['jump-latency'] == '2 ms' and quoted['person-rmse'] == '20.0 mm'
+    assert quoted['speed-correlation'] == '0.70' and quoted['speed-correlation-min'] == '0.50'
+    # What the wall clock measures spreads with the load.
+    assert quoted['replan-time'] == '25.0-35.0 ms' and quoted['replan-time-max'] == '30.0-40.0 ms'
+    assert quoted['load'] == '1.5-2.5' and quoted['cpu-lockstep'] == '12.0-13.0 s'
+    assert quoted['cpu-share-lockstep'] == '60-65 %'
+    assert not {'catches', 'targets', 'tracking-rms'} & set(quoted)
+    fewer = record_runs.figures([_reaching_run(), _reaching_run(reaches=3)])
+    assert fewer['reaches'] == '4/4, 3/4'
+    # Without a jump in one run, no jump figure: a spread over some runs only would mislead.
+    unjumped = _reaching_run([REACHES[0], REACHES[2]])
+    assert 'person-rmse' not in record_runs.figures([_reaching_run(), unjumped])
+    juggling = {'catches': 20, 'cycles': 20, 'tracking_rms': 0.0017, 'load_average': 1.0}
+    with pytest.raises(records.RecordError, match='runs of juggling and reaching'):
+        record_runs.figures([_reaching_run(), juggling])
+    assert record_runs.said(_reaching_run()) == ('4/4 reaches, 2 jumps, end error median '
+                                                 '25.0 mm, load 1.5')
+
+
+@pytest.mark.parametrize('path', RUN_RECORDS, ids=lambda p: p.name)
+def test_a_record_of_runs_holds_the_figures_of_its_runs(path):
+    record = records.read(path)
+    measured = {k: v for k, v in record['figures'].items() if not k.startswith('stamp-')}
+    assert measured == record_runs.figures(record['data']['runs'])
+
+
+def test_the_reaching_demo_writes_the_summary_its_output_says(tmp_path, domain_id):
+    """Two runs of one seed: the summary holds what each printed, and the runs are alike."""
+    from motion_model.training.train_task import train_task
+    task = REPO / 'motion_model' / 'config' / 'reaching_task_xz.yaml'
+    bag = REPO / 'data' / 'reaching_demonstrations'
+    model = tmp_path / 'model.json'
+    train_task([str(bag)], str(task), model, progress=False)
+    runs = []
+    for k in range(2):
+        out = tmp_path / f'run{k}'
+        done = subprocess.run(
+            [sys.executable, '-m', 'motion_model.cli', 'demo', '--task', str(task), '--bag',
+             str(bag), '--model', str(model), '--cycles', '3', '--out', str(out),
+             '--no-pictures', '--domain-id', str(domain_id)],
+            capture_output=True, text=True, timeout=250, env=dict(os.environ))
+        assert done.returncode == 0, (done.stdout + done.stderr)[-4000:]
+        summary = json.loads((out / 'demo_summary.json').read_text(encoding='utf-8'))
+        assert summary['task'] == 'reaching' and summary['task_name'] == 'reaching_xz'
+        assert summary['robot'] == 'planar' and summary['lockstep'] and summary['success']
+        # The figures printed are the summary's, rounded.
+        printed = reaching.summary_lines(summary)
+        assert all(line in done.stdout.splitlines() for line in printed), done.stdout
+        assert (f'demo: reaches {summary["reaches"]}/3, jumps {summary["jumps"]}, refused '
+                f'phases {summary["refused_phases"]}') in done.stdout
+        lines = [line for line in done.stdout.splitlines() if line.startswith('reach ')]
+        assert len(lines) == summary['reaches'] == 3
+        assert sum('target jumped' in line for line in lines) == summary['jumps']
+        assert summary['cpu_seconds']['lockstep loop'] > 0.0 and summary['run_time'] > 0.0
+        runs.append(summary)
+    quoted = record_runs.figures(runs)
+    assert quoted['reaches'] == '3/3 in each'
+    # Deterministic in simulated time: each such figure is one value over the two runs.
+    for key in ('end-error', 'end-error-max', 'reach-end-error', 'reach-end-speed', 'jumps'):
+        assert key in quoted and '-' not in quoted[key].split()[0], (key, quoted[key])

@@ -31,7 +31,8 @@ from motion_model.sim.reaching import double_step_path, ReachStyle
 import numpy as np
 
 __all__ = ['is_reaching_task', 'reaching_world_parameters', 'ReachResult', 'reach_results',
-           'summary_lines', 'plot_speed_profiles']
+           'demonstrated_peak_speeds', 'reach_line', 'run_figures', 'summary_lines',
+           'plot_speed_profiles']
 
 #: The workspace a target may jump to lies this much beyond the jumps' reach [m] (scaled).
 _WORKSPACE_MARGIN_M = 0.05
@@ -144,35 +145,110 @@ def reach_line(r: ReachResult, total: int) -> str:
     return line
 
 
-def summary_lines(results: Sequence[ReachResult], demo_peaks: np.ndarray) -> List[str]:
-    """Return the run's figures (end error, latency, peak-speed ratio, the jumps' match)."""
-    if not results:
-        return ['reaching: no reach finished']
-    errors = np.array([r.end_error_m for r in results]) * 1e3
-    plain = [r.peak_speed for r in results if not r.jumped]
+def _number(value: Any) -> float | None:
+    """Return a figure as JSON keeps it: a float, or None where it is not finite."""
+    value = float(value)
+    return value if math.isfinite(value) else None
+
+
+def run_figures(results: Sequence[ReachResult], demo_peaks: np.ndarray) -> Dict[str, Any]:
+    """Return the run's figures, unrounded and in SI units: what the summary file holds.
+
+    Parameters
+    ----------
+    results : sequence of ReachResult
+        The run's finished reaches (:func:`reach_results`).
+    demo_peaks : array, shape (n_demonstrations,)
+        The demonstrated reaches' peak speeds [m/s] (:func:`demonstrated_peak_speeds`).
+
+    Returns
+    -------
+    dict
+        ``reaches`` and ``jumps`` (counts); ``end_error`` (``median``, ``max`` [m]: the hand at
+        the hold's end from the final target); ``reach_end`` (``error_median``, ``error_max``
+        [m] and ``speed_median``, ``speed_max`` [m/s]: the hand when the reach phase ended);
+        ``peak_speed`` (``reaches`` without a jump, their ``median`` [m/s], the
+        ``demonstrated`` median [m/s] and their ``ratio``; None without such reaches or
+        demonstrations); ``jump_latency`` (``simulated_median``, ``simulated_max`` [s]: the
+        target's jump to the corrected plan in simulated time, ``wall_median``, ``wall_max``
+        [s]: the same on the wall clock, what the replan took; None without a jump);
+        ``person`` (``rmse_median``, ``rmse_max`` [m] of the path against the person's own
+        correction of the same jump, ``correlation_median``, ``correlation_min`` of the two
+        speed profiles; None without a jump). A figure that cannot be measured (a jump never
+        replanned) is None. Without a finished reach: only the counts.
+    """
     jumps = [r for r in results if r.jumped]
+    out: Dict[str, Any] = {'reaches': len(results), 'jumps': len(jumps)}
+    if not results:
+        return out
+    errors = np.array([r.end_error_m for r in results])
+    passing = np.array([r.pass_error_m for r in results])
     ending = np.array([r.end_speed for r in results])
-    passing = np.array([r.pass_error_m for r in results]) * 1e3
-    lines = [f'end-point error (the hand at the hold end): median {np.median(errors):.1f} mm, '
-             f'max {errors.max():.1f} mm over {len(results)} reaches; at the reach phase end '
-             f'median {np.median(passing):.1f} mm (max {passing.max():.1f}), the hand moving at '
-             f'median {np.median(ending):.2f} m/s']
+    out['end_error'] = {'median': _number(np.median(errors)), 'max': _number(errors.max())}
+    out['reach_end'] = {'error_median': _number(np.median(passing)),
+                        'error_max': _number(passing.max()),
+                        'speed_median': _number(np.median(ending)),
+                        'speed_max': _number(ending.max())}
+    plain = [r.peak_speed for r in results if not r.jumped]
+    out['peak_speed'] = None
     if plain and demo_peaks.size:
-        lines.append(f'peak speed: median {np.median(plain):.2f} m/s over {len(plain)} reaches '
-                     f'without a jump, the demonstrations {np.median(demo_peaks):.2f} m/s: '
-                     f'ratio {np.median(plain) / np.median(demo_peaks):.2f}')
+        robot, person = float(np.median(plain)), float(np.median(demo_peaks))
+        out['peak_speed'] = {'reaches': len(plain), 'median': _number(robot),
+                             'demonstrated': _number(person), 'ratio': _number(robot / person)}
+    out['jump_latency'] = out['person'] = None
     if jumps:
-        latency = np.array([r.latency_s for r in jumps]) * 1e3
-        compute = np.array([r.compute_s for r in jumps]) * 1e3
-        rmse = np.array([r.person_rmse_m for r in jumps]) * 1e3
+        latency = np.array([r.latency_s for r in jumps])
+        compute = np.array([r.compute_s for r in jumps])
+        rmse = np.array([r.person_rmse_m for r in jumps])
         corr = np.array([r.speed_correlation for r in jumps])
-        lines.append(f'target jumps: {len(jumps)}; corrected plan after median '
-                     f'{np.nanmedian(latency):.0f} ms of simulated time (max '
-                     f'{np.nanmax(latency):.0f}), the replan, joints and check taking median '
-                     f'{np.nanmedian(compute):.1f} ms (max {np.nanmax(compute):.1f}) on the '
-                     "wall clock; against the person's own correction: rmse median "
-                     f'{np.median(rmse):.1f} mm (max {rmse.max():.1f}), speed profiles r median '
-                     f'{np.median(corr):.2f} (min {corr.min():.2f})')
+        replanned = bool(np.isfinite(latency).any())
+        out['jump_latency'] = {
+            'simulated_median': _number(np.nanmedian(latency)) if replanned else None,
+            'simulated_max': _number(np.nanmax(latency)) if replanned else None,
+            'wall_median': _number(np.nanmedian(compute)) if replanned else None,
+            'wall_max': _number(np.nanmax(compute)) if replanned else None}
+        out['person'] = {'rmse_median': _number(np.median(rmse)),
+                         'rmse_max': _number(rmse.max()),
+                         'correlation_median': _number(np.median(corr)),
+                         'correlation_min': _number(corr.min())}
+    return out
+
+
+def _text(value: float | None, scale: float, digits: int) -> str:
+    return 'nan' if value is None else f'{scale * value:.{digits}f}'
+
+
+def summary_lines(figures: Dict[str, Any]) -> List[str]:
+    """Return the printed lines of a run's :func:`run_figures`.
+
+    End error, the peak-speed ratio, the jumps' latency and their match with the person's.
+    """
+    if not figures['reaches']:
+        return ['reaching: no reach finished']
+    end, passing = figures['end_error'], figures['reach_end']
+    lines = [f'end-point error (the hand at the hold end): median {_text(end["median"], 1e3, 1)}'
+             f' mm, max {_text(end["max"], 1e3, 1)} mm over {figures["reaches"]} reaches; at '
+             f'the reach phase end median {_text(passing["error_median"], 1e3, 1)} mm (max '
+             f'{_text(passing["error_max"], 1e3, 1)}), the hand moving at median '
+             f'{_text(passing["speed_median"], 1.0, 2)} m/s']
+    peak = figures['peak_speed']
+    if peak is not None:
+        lines.append(f'peak speed: median {_text(peak["median"], 1.0, 2)} m/s over '
+                     f'{peak["reaches"]} reaches without a jump, the demonstrations '
+                     f'{_text(peak["demonstrated"], 1.0, 2)} m/s: ratio '
+                     f'{_text(peak["ratio"], 1.0, 2)}')
+    latency, person = figures['jump_latency'], figures['person']
+    if latency is not None and person is not None:
+        lines.append(f'target jumps: {figures["jumps"]}; corrected plan after median '
+                     f'{_text(latency["simulated_median"], 1e3, 0)} ms of simulated time (max '
+                     f'{_text(latency["simulated_max"], 1e3, 0)}), the replan, joints and '
+                     f'check taking median {_text(latency["wall_median"], 1e3, 1)} ms (max '
+                     f'{_text(latency["wall_max"], 1e3, 1)}) on the wall clock; against the '
+                     f"person's own correction: rmse median "
+                     f'{_text(person["rmse_median"], 1e3, 1)} mm (max '
+                     f'{_text(person["rmse_max"], 1e3, 1)}), speed profiles r median '
+                     f'{_text(person["correlation_median"], 1.0, 2)} (min '
+                     f'{_text(person["correlation_min"], 1.0, 2)})')
     return lines
 
 

@@ -349,6 +349,7 @@ def _run_reaching(args: argparse.Namespace, out: pathlib.Path,
                             f'{", ".join(nodes)}')
         nodes[node][name] = value
     t0 = time.monotonic()
+    cpu0 = cpu_seconds(os.getpid())
     try:
         loop = LockstepLoop(loop_config.config_dir(), nodes, domain, world='reaching_world')
     except LockstepError as error:
@@ -360,6 +361,7 @@ def _run_reaching(args: argparse.Namespace, out: pathlib.Path,
         sim_started, run_started = loop.now, time.monotonic()
         result = loop.execute(args.cycles, timeout_s=30.0)
         run_time, simulated = time.monotonic() - run_started, loop.now - sim_started
+        used = cpu_seconds(os.getpid())
         trials = list(loop.world.trials)
     except LockstepError as error:
         raise DemoError(f'lockstep: {error}') from None
@@ -370,7 +372,8 @@ def _run_reaching(args: argparse.Namespace, out: pathlib.Path,
     for r in results:
         print(reaching.reach_line(r, args.cycles))
     peaks = reaching.demonstrated_peak_speeds(demos.get('reach', []))
-    lines = reaching.summary_lines(results, peaks)
+    figures = reaching.run_figures(results, peaks)
+    lines = reaching.summary_lines(figures)
     for line in lines:
         print(line)
     if not args.no_pictures and results:
@@ -383,6 +386,19 @@ def _run_reaching(args: argparse.Namespace, out: pathlib.Path,
     print(f'lockstep: {simulated:.1f} simulated s in {run_time:.1f} wall s; total '
           f'{time.monotonic() - started:.1f} s')
     refused = int(getattr(result, 'phases_refused', 0))
+    # The one process's CPU while the loop ran (the nodes' callbacks and the simulated
+    # clock's steps), then in all, with the training before it; as _run_lockstep counts it.
+    cpu = {'lockstep loop': None if used is None or cpu0 is None else used - cpu0,
+           'demo': used}
+    load = os.getloadavg()[0]
+    print(f'cpu time: lockstep loop {_seconds(cpu["lockstep loop"])}, demo '
+          f'{_seconds(cpu["demo"])} (run {run_time:.1f} s on {os.cpu_count()} cores; load '
+          f'average {load:.1f})')
+    mode = {**loop_config.yaml_parameters('trajectory_server'),
+            **nodes['trajectory_server']}.get('output_mode', 'trajectory')
+    _save_summary(out / 'demo_summary.json', args, 'reaching', spec.name, {
+        'mode': mode, 'lockstep': True, 'cycles': args.cycles, 'refused_phases': refused,
+        'simulated_time': simulated, **figures}, cpu, run_time, load, result)
     print(f'demo: reaches {len(results)}/{args.cycles}, jumps '
           f'{sum(r.jumped for r in results)}, refused phases {refused}, server '
           f'{"success" if result.success else "FAILED: " + result.message}')
@@ -531,8 +547,9 @@ def run_loop(args: argparse.Namespace, out: pathlib.Path, model_path: pathlib.Pa
         print('cpu time: ' + ', '.join(f'{name} {value:.1f} s' for name, value in cpu.items())
               + f' (run {run_time:.1f} s on {os.cpu_count()} cores; load average '
               f'{load:.1f})')
-    _save_summary(out / 'demo_summary.json', args, summary, targets, peak, gaps, cpu,
-                  run_time, load, result)
+    _save_summary(out / 'demo_summary.json', args, 'juggling', spec.name,
+                  _juggling_figures(args, summary, targets, peak, gaps), cpu, run_time, load,
+                  result)
     status = 'success' if result.success else 'FAILED'
     print(f'server: {status}: {result.message}; {result.cycles_completed} cycles completed; '
           f'run {run_time:.1f} s, total {time.monotonic() - started:.1f} s')
@@ -571,35 +588,53 @@ def _joint_speed_line(peak: Dict[str, Any] | None) -> str:
             'from the joint_states of the arm')
 
 
-def _save_summary(path: pathlib.Path, args: argparse.Namespace, summary: Any, targets: Any,
-                  peak: Dict[str, Any] | None, gaps: Dict[str, float],
-                  cpu: Dict[str, Any], run_time: float, load: float, result: Any) -> None:
-    """Write the run's figures as JSON (what ``motion-model record`` collects from runs).
+def _number(value: Any) -> Any:
+    value = float(value)
+    return value if np.isfinite(value) else None
 
-    The same numbers the summary prints, unrounded, in SI units (m, s, m/s).
-    """
-    def number(value: Any) -> Any:
-        value = float(value)
-        return value if np.isfinite(value) else None
 
-    document = {
-        'robot': args.robot, 'mode': args.mode, 'lockstep': bool(args.lockstep),
-        'seed': args.seed, 'cycles': summary.cycles, 'catches': summary.catches,
+def _seconds(value: float | None) -> str:
+    return 'not measured' if value is None else f'{value:.1f} s'
+
+
+def _juggling_figures(args: argparse.Namespace, summary: Any, targets: Any,
+                      peak: Dict[str, Any] | None, gaps: Dict[str, float]) -> Dict[str, Any]:
+    """Return a juggling run's own figures for its summary file (see :func:`_save_summary`)."""
+    return {
+        'mode': args.mode, 'lockstep': bool(args.lockstep),
+        'cycles': summary.cycles, 'catches': summary.catches,
         'tosses': summary.tosses, 'drops': summary.drops, 'replans': summary.replans,
         'refused_phases': len(summary.refusals),
-        'tracking_rms': number(summary.tracking_rms),
-        'shape_distance': number(summary.shape_distance),
+        'tracking_rms': _number(summary.tracking_rms),
+        'shape_distance': _number(summary.shape_distance),
         'targets': None if targets is None else {
-            'release_error': number(targets.release.error),
+            'release_error': _number(targets.release.error),
             'release_met': bool(targets.release.met),
             'catch_inside': targets.catch.inside, 'catch_met': bool(targets.catch.met),
-            'shape_ratio': number(targets.shape.ratio), 'shape_met': bool(targets.shape.met),
+            'shape_ratio': _number(targets.shape.ratio), 'shape_met': bool(targets.shape.met),
             'met': int(targets.release.met) + int(targets.catch.met) + int(targets.shape.met)},
         'joint_speed': peak,
-        'longest_gaps': {name: number(gap) for name, gap in gaps.items()},
-        'cpu_seconds': {name: None if value is None else number(value)
+        'longest_gaps': {name: _number(gap) for name, gap in gaps.items()}}
+
+
+def _save_summary(path: pathlib.Path, args: argparse.Namespace, task: str, task_name: str,
+                  figures: Dict[str, Any], cpu: Dict[str, Any], run_time: float, load: float,
+                  result: Any) -> None:
+    """Write the run's figures as JSON (what ``motion-model record`` collects from runs).
+
+    One format for both tasks: ``task`` (``'juggling'`` or ``'reaching'``) says which
+    figures follow (:func:`_juggling_figures`, :func:`motion_model.demo.reaching.run_figures`
+    with the run's counts), ``task_name`` is the task file's name; the robot, the seed, the
+    CPU seconds per process, the run's wall time, the load average as it ended and the
+    server's success are common to both. The same numbers the run prints, unrounded, in SI
+    units (m, s, m/s).
+    """
+    document = {
+        'task': task, 'task_name': task_name, 'robot': args.robot, 'seed': args.seed,
+        **figures,
+        'cpu_seconds': {name: None if value is None else _number(value)
                         for name, value in (cpu or {}).items()},
-        'run_time': number(run_time), 'load_average': round(load, 2),
+        'run_time': _number(run_time), 'load_average': round(load, 2),
         'success': bool(result.success),
     }
     path.write_text(json.dumps(document, indent=1) + '\n', encoding='utf-8')

@@ -4,13 +4,16 @@
 
     motion-model record docs/results/demo_planar.json --runs 3 --hogs 4
     motion-model record docs/results/demo_panda.json --runs 3 --demo '--robot panda'
+    motion-model record docs/results/reaching_panda.json --runs 2 --demo '--task
+        motion_model/config/reaching_task.yaml --bag data/reaching_demonstrations --robot panda'
 
 Each run is ``motion-model demo OPTIONS --out TMP/run<k> --no-pictures`` in a process of its own,
 started from the checkout (``--root``, default the working directory); ``--hogs N`` runs N
 CPU-bound processes (``python3 -c 'while True: pass'``) beside every run, the load a quoted
 figure must hold under. The runs' ``demo_summary.json`` files are the record's data, and its
-figures the spread over the runs, as the README quotes them (:func:`figures`). A run that
-fails is recorded as failed, never left out.
+figures the spread over the runs, as the README quotes them (:func:`figures`; a reaching
+task's runs have figures of their own, :func:`reaching_figures`). A run that fails is recorded
+as failed, never left out.
 """
 
 from __future__ import annotations
@@ -28,7 +31,7 @@ from typing import Any, Sequence
 
 from motion_model.testing import records
 
-__all__ = ['figures', 'register_cli', 'run', 'shown']
+__all__ = ['figures', 'reaching_figures', 'register_cli', 'run', 'said', 'shown']
 
 #: Lines of each run's output kept in the record (its last: targets, CPU, the summary).
 OUTPUT_TAIL = 12
@@ -38,21 +41,53 @@ _ABSOLUTE_PATH = re.compile(r'(?:^|[\s=(:])/[\w.-]+/')
 #: What a demo's figures depend on: a commit to these makes a record of runs stale.
 MEASURES = ('motion_model/motion_model', 'motion_model/config', 'motion_model/urdf',
             'data')
+#: The reaching figures read from a summary's groups (:func:`reaching_figures`): key ->
+#: (group, field, scale to the unit, digits, unit).
+REACHING_FIGURES: dict[str, tuple[str, str, float, int, str]] = {
+    'end-error': ('end_error', 'median', 1e3, 1, 'mm'),
+    'end-error-max': ('end_error', 'max', 1e3, 1, 'mm'),
+    'reach-end-error': ('reach_end', 'error_median', 1e3, 1, 'mm'),
+    'reach-end-error-max': ('reach_end', 'error_max', 1e3, 1, 'mm'),
+    'reach-end-speed': ('reach_end', 'speed_median', 1.0, 2, 'm/s'),
+    'reach-end-speed-max': ('reach_end', 'speed_max', 1.0, 2, 'm/s'),
+    'peak-speed': ('peak_speed', 'median', 1.0, 2, 'm/s'),
+    'peak-speed-demonstrated': ('peak_speed', 'demonstrated', 1.0, 2, 'm/s'),
+    'peak-speed-ratio': ('peak_speed', 'ratio', 1.0, 2, ''),
+    'jump-latency': ('jump_latency', 'simulated_median', 1e3, 0, 'ms'),
+    'jump-latency-max': ('jump_latency', 'simulated_max', 1e3, 0, 'ms'),
+    'replan-time': ('jump_latency', 'wall_median', 1e3, 1, 'ms'),
+    'replan-time-max': ('jump_latency', 'wall_max', 1e3, 1, 'ms'),
+    'person-rmse': ('person', 'rmse_median', 1e3, 1, 'mm'),
+    'person-rmse-max': ('person', 'rmse_max', 1e3, 1, 'mm'),
+    'speed-correlation': ('person', 'correlation_median', 1.0, 2, ''),
+    'speed-correlation-min': ('person', 'correlation_min', 1.0, 2, ''),
+}
 
 
 def figures(runs: Sequence[dict[str, Any]]) -> dict[str, str]:
     """Return the quoted figures of some demo runs: their spread, as a page writes it.
 
-    ``runs`` are the runs' ``demo_summary.json`` documents (a failed run: ``{'failed': why}``).
+    ``runs`` are the runs' ``demo_summary.json`` documents (a failed run: ``{'failed': why}``),
+    juggling or reaching ones (their ``task``; a summary without one is a juggling run's, as
+    the demo wrote them before it had reaching summaries); runs of both tasks in one record
+    are refused. The reaching figures: :func:`reaching_figures`.
+
+    Raises
+    ------
+    motion_model.testing.records.RecordError
+        When the runs are of different tasks.
     """
     done = [r for r in runs if 'failed' not in r]
     out = {'runs': str(len(runs)), 'failed-runs': str(len(runs) - len(done))}
     if not done:
         return out
-    catches = sorted({f'{r["catches"]}/{r["cycles"]}' for r in done})
-    out['catches'] = (f'{catches[0]} in each' if len(catches) == 1 and len(done) > 1
-                      else catches[0] if len(catches) == 1
-                      else ', '.join(f'{r["catches"]}/{r["cycles"]}' for r in done))
+    tasks = sorted({r.get('task', 'juggling') for r in done})
+    if len(tasks) > 1:
+        raise records.RecordError(f'runs of {" and ".join(tasks)} in one record: a record '
+                                  'quotes one task')
+    if tasks == ['reaching']:
+        return {**out, **reaching_figures(done)}
+    out['catches'] = _count([r['catches'] for r in done], [r['cycles'] for r in done])
     if all(r['targets'] is not None for r in done):
         met = sorted({r['targets']['met'] for r in done})
         out['targets'] = (f'{met[0]}/3 met' + (' in each' if len(done) > 1 else '')
@@ -77,6 +112,66 @@ def figures(runs: Sequence[dict[str, Any]]) -> dict[str, str]:
             share = [100.0 * s / r['run_time'] for s, r in zip(seconds, done)]
             out[f'cpu-share-{node}'] = records.span(share, 0, '%')
     return out
+
+
+def _count(values: Sequence[int], total: Sequence[int]) -> str:
+    """Write counts out of totals over runs: ``20/20 in each``, or each run's."""
+    each = [f'{v}/{t}' for v, t in zip(values, total)]
+    if len(set(each)) == 1:
+        return each[0] + (' in each' if len(each) > 1 else '')
+    return ', '.join(each)
+
+
+def reaching_figures(done: Sequence[dict[str, Any]]) -> dict[str, str]:
+    """Return the quoted figures of reaching runs (none failed): their spread over the runs.
+
+    The reaching demo runs in lockstep (simulated time): for one seed (``--demo '... --seed
+    K'``, default 0) every run reaches the same targets, and what it measures in simulated
+    time (the end errors, the speeds, the path against the person's, the jump's latency in
+    simulated time) is the same in each run on one machine, so its spread over the runs is
+    one value, and a spread there says the runs were not alike. What the wall clock measures
+    (the replan's time, the run's time, the CPU seconds) and the load spread with the
+    machine's other work. A run without jumps or without reaches free of a jump has none of
+    their figures, and the record none of them unless every run has them.
+
+    Keys: ``reaches`` (``20/20 in each``), ``jumps``, those of :data:`REACHING_FIGURES` (the
+    end error at rest, at the hold's end, and at the reach phase's end with the hand's speed
+    then; the peak speed of the reaches without a jump against the demonstrations'; the
+    jump's latency in simulated time and the replan's time on the wall clock; the path and
+    the speed profile against the person's correction: each a run's median, maximum or
+    minimum, spread over the runs), ``refused-phases``, ``load``, ``run-time`` [s],
+    ``cpu-lockstep`` [s] and ``cpu-share-lockstep`` [% of a core].
+    """
+    out = {'reaches': _count([r['reaches'] for r in done], [r['cycles'] for r in done]),
+           'jumps': records.span([r['jumps'] for r in done], 0)}
+    for key, (group, field, scale, digits, unit) in REACHING_FIGURES.items():
+        values = [(r.get(group) or {}).get(field) for r in done]
+        measured = [float(v) for v in values if v is not None]
+        if len(measured) == len(values):
+            out[key] = records.span([scale * v for v in measured], digits, unit)
+    out['refused-phases'] = records.span([r['refused_phases'] for r in done], 0)
+    out['load'] = records.span([r['load_average'] for r in done], 1)
+    out['run-time'] = records.span([r['run_time'] for r in done], 0, 's')
+    seconds = [r['cpu_seconds'].get('lockstep loop') for r in done]
+    if all(s is not None for s in seconds):
+        out['cpu-lockstep'] = records.span(seconds, 1, 's')
+        out['cpu-share-lockstep'] = records.span(
+            [100.0 * s / r['run_time'] for s, r in zip(seconds, done)], 0, '%')
+    return out
+
+
+def said(run: dict[str, Any]) -> str:
+    """Return the line that tells how one run went, as ``record`` prints it after the run."""
+    if 'failed' in run:
+        return str(run['failed'])
+    if run.get('task', 'juggling') == 'reaching':
+        end = run.get('end_error') or {}
+        error = end.get('median')
+        return (f'{run["reaches"]}/{run["cycles"]} reaches, {run["jumps"]} jumps, end error '
+                + ('not measured' if error is None else f'median {1e3 * error:.1f} mm')
+                + f', load {run["load_average"]:.1f}')
+    return (f'{run["catches"]}/{run["cycles"]} catches, tracking rms '
+            f'{1e3 * run["tracking_rms"]:.1f} mm, load {run["load_average"]:.1f}')
 
 
 def shown(lines: Sequence[str]) -> list[str]:
@@ -127,11 +222,7 @@ def run(args: argparse.Namespace) -> int:
             print(f'record: run {k + 1}/{args.runs}: motion-model demo '
                   f'{shlex.join(demo_args)} (beside {args.hogs} hogs)', flush=True)
             runs.append(_one_run(root, demo_args, pathlib.Path(tmp) / f'run{k}', args.hogs))
-            last = runs[-1]
-            said = last.get('failed') or (
-                f'{last["catches"]}/{last["cycles"]} catches, tracking rms '
-                f'{1e3 * last["tracking_rms"]:.1f} mm, load {last["load_average"]:.1f}')
-            print(f'record: run {k + 1}: {said}', flush=True)
+            print(f'record: run {k + 1}: {said(runs[-1])}', flush=True)
     command = (f'motion-model record {args.record} --runs {args.runs} --hogs {args.hogs} '
                f'--demo {shlex.quote(shlex.join(demo_args))}')
     quoted = figures(runs)
