@@ -21,6 +21,7 @@ RESULTS = REPO / 'docs' / 'results'
 PAGES = [REPO / 'README.md', *sorted((REPO / 'docs').glob('*.md'))]
 #: The records of demo runs (their data: each run's demo_summary.json).
 RUN_RECORDS = sorted(RESULTS.glob('demo_*.json')) + sorted(RESULTS.glob('reaching_*.json'))
+REACHING_RECORDS = ('reaching_panda.json', 'reaching_ur5.json', 'reaching_planar.json')
 
 
 def _quotes():
@@ -260,6 +261,32 @@ def test_a_record_of_runs_holds_the_figures_of_its_runs(path):
     record = records.read(path)
     measured = {k: v for k, v in record['figures'].items() if not k.startswith('stamp-')}
     assert measured == record_runs.figures(record['data']['runs'])
+
+
+@pytest.mark.parametrize('name', REACHING_RECORDS)
+def test_a_reaching_records_runs_are_alike_and_say_what_their_summaries_hold(name):
+    record = records.read(RESULTS / name)
+    runs = record['data']['runs']
+    assert len(runs) >= 2 and all('failed' not in r and r['task'] == 'reaching' for r in runs)
+    for run in runs:
+        last = [line for line in run['output_tail'] if line.startswith('demo: reaches')]
+        assert last == [f'demo: reaches {run["reaches"]}/{run["cycles"]}, jumps {run["jumps"]}'
+                        f', refused phases {run["refused_phases"]}, server success'], name
+    # In lockstep, runs of one seed are the same in simulated time (on one machine).
+    simulated = [{key: run[key] for key in ('reaches', 'jumps', 'end_error', 'reach_end',
+                                            'peak_speed', 'person', 'simulated_time')}
+                 for run in runs]
+    assert all(s == simulated[0] for s in simulated), name
+    assert len({r['jump_latency']['simulated_median'] for r in runs}) == 1
+
+
+def test_the_readmes_reaching_figures_are_quoted_from_the_reaching_records():
+    text = (REPO / 'README.md').read_text(encoding='utf-8')
+    _, _, section = text.partition('## Reaching, with target jumps')
+    section = section.split('\n## ', 1)[0]
+    quoted = {quote.record for quote in records.quoted(section)}
+    assert quoted == set(REACHING_RECORDS)
+    assert 'measured by hand' not in section.lower()
 
 
 def test_the_reaching_demo_writes_the_summary_its_output_says(tmp_path, domain_id):
