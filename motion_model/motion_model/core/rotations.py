@@ -7,6 +7,7 @@ one rotation or an array of them along leading axes.
 
 from __future__ import annotations
 
+import math
 from typing import Callable, Tuple
 
 import numpy as np
@@ -85,6 +86,8 @@ def matrix_to_quaternion(matrix: ArrayLike) -> FloatArray:
     r = np.asarray(matrix, dtype=float)
     if r.shape[-2:] != (3, 3):
         raise InputError(f'rotation matrix: expected shape (..., 3, 3), got {r.shape}')
+    if r.ndim == 2:
+        return _one_matrix_to_quaternion(r)
     m00, m11, m22 = r[..., 0, 0], r[..., 1, 1], r[..., 2, 2]
     trace = m00 + m11 + m22
     candidates = np.stack([trace, m00, m11, m22], -1)
@@ -114,6 +117,31 @@ def matrix_to_quaternion(matrix: ArrayLike) -> FloatArray:
     q *= np.where(q[..., 3:] < 0.0, -1.0, 1.0)
     unit: FloatArray = q / np.linalg.norm(q, axis=-1, keepdims=True)
     return unit
+
+
+def _one_matrix_to_quaternion(r: FloatArray) -> FloatArray:
+    """Return :func:`matrix_to_quaternion` of one matrix, in Python floats.
+
+    The same cases and the same arithmetic as the vectorised path; an arm publishing its pose
+    at 250 Hz converts one matrix at a time, where numpy's per-call cost is 30 times this.
+    """
+    (m00, m01, m02), (m10, m11, m12), (m20, m21, m22) = r.tolist()
+    trace = m00 + m11 + m22
+    candidates = (trace, m00, m11, m22)
+    case = candidates.index(max(candidates))
+    if case == 0:
+        s = math.sqrt(max(1.0 + trace, 1e-300))
+        parts = (m21 - m12, m02 - m20, m10 - m01, s * s)
+    else:
+        s = math.sqrt(max(1.0 + 2.0 * candidates[case] - trace, 1e-300))
+        parts = ((s * s, m01 + m10, m02 + m20, m21 - m12) if case == 1
+                 else (m01 + m10, s * s, m12 + m21, m02 - m20) if case == 2
+                 else (m02 + m20, m12 + m21, s * s, m10 - m01))
+    q = [part / (2.0 * s) for part in parts]
+    if q[3] < 0.0:
+        q = [-part for part in q]
+    norm = math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
+    return np.array([part / norm for part in q])
 
 
 def rotation_vector(matrix: ArrayLike) -> FloatArray:

@@ -105,9 +105,19 @@ class _Direct:
     as every one of the loop's nodes has; any other (a timer that wants its TimerInfo) is left
     to the executor.  Taken from the nodes once, when the loop is built: the nodes make no
     timers or subscriptions later.
+
+    A round takes from the subscriptions that may hold a message, not from all of them: an
+    empty take costs 4 us, and all but a few of the loop's 600 000 takes a run were empty, a
+    sixth of its time.  In one process a message reaches its subscribers' queues within
+    ``publish()``, so every publisher of the nodes (those made later too: a lifecycle node
+    makes its own at configure) marks the subscriptions of its topic when it publishes; a
+    take that finds nothing unmarks one.  What no publisher of the loop's sends (a latched
+    message a subscription gets once its endpoints match) is taken by :meth:`sweep`, which
+    marks them all.  The order in which the callbacks run is the same either way.
     """
 
     def __init__(self, nodes: Sequence[Node]) -> None:
+        self._nodes = list(nodes)
         self._timers: List[Any] = []
         self._subscriptions: List[Any] = []
         for node in nodes:
@@ -115,9 +125,40 @@ class _Direct:
                              if t.callback is not None and _arguments(t.callback) == 0]
             self._subscriptions += [s for s in node.subscriptions
                                     if _arguments(s.callback) == 1]
+        self._marked = [True] * len(self._subscriptions)
+        self._by_topic: Dict[str, List[int]] = {}
+        for i, subscription in enumerate(self._subscriptions):
+            self._by_topic.setdefault(subscription.topic_name, []).append(i)
+        self._publishers: Dict[int, Any] = {}
+        self._publisher_count = 0
+        self._watch_publishers()
+
+    def _watch_publishers(self) -> None:
+        """Make every publisher of the nodes not yet watched mark its topic's subscriptions."""
+        publishers = [p for node in self._nodes for p in node.publishers]
+        if len(publishers) == self._publisher_count:
+            return
+        self._publisher_count = len(publishers)
+        for publisher in publishers:
+            if id(publisher) in self._publishers:
+                continue
+            self._publishers[id(publisher)] = publisher
+            marks = self._by_topic.get(publisher.topic_name, [])
+            publish = publisher.publish
+
+            def marking(message: Any, publish: Any = publish, marks: List[int] = marks) -> None:
+                publish(message)
+                for i in marks:
+                    self._marked[i] = True
+            # An attribute of the instance, in front of the class's method.
+            setattr(publisher, 'publish', marking)
+
+    def sweep(self) -> None:
+        """Mark every subscription: the next round takes from each."""
+        self._marked = [True] * len(self._subscriptions)
 
     def run_round(self) -> int:
-        """Run every due timer, then one message of every subscription; return how many ran."""
+        """Run every due timer, then one message of every marked subscription; return how many."""
         ran = 0
         for timer in self._timers:
             handle = timer.handle
@@ -125,11 +166,18 @@ class _Direct:
                 handle.call_timer()
                 ran += 1
                 _settle(timer.callback(), timer)
-        for subscription in self._subscriptions:
+        marked = self._marked
+        for i, subscription in enumerate(self._subscriptions):
+            if not marked[i]:
+                continue
             taken = subscription.handle.take_message(subscription.msg_type, subscription.raw)
-            if taken is not None:
-                ran += 1
-                _settle(subscription.callback(taken[0]), subscription)
+            if taken is None:
+                marked[i] = False
+                continue
+            ran += 1
+            _settle(subscription.callback(taken[0]), subscription)
+        if ran:
+            self._watch_publishers()
         return ran
 
 
@@ -244,7 +292,8 @@ class LockstepLoop:
 
         In rounds: each round runs every due timer and takes one message of every subscription
         that has one, node by node in the executor's order, straight from their handles
-        (:class:`_Direct`); once a round finds nothing, the executor runs whatever else is
+        (:class:`_Direct`: those a publish marked); once a round finds nothing, one takes from
+        every subscription, and if that finds nothing too, the executor runs whatever else is
         ready (services, actions, the entities :class:`_Direct` leaves to it) until nothing
         is, and a round follows if it ran anything.  rclpy's executor rebuilds its wait set
         in Python for every callback, three quarters of the loop's time before.  Its pass
@@ -260,6 +309,12 @@ class LockstepLoop:
                 continue
             if self.now_ns < self._executor_due_ns:
                 return ran
+            # What no publisher of the loop's marked (see _Direct), before the executor's pass.
+            self._direct.sweep()
+            direct = self._direct.run_round()
+            ran += direct
+            if direct:
+                continue
             waited = 0
             while True:
                 try:

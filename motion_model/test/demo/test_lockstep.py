@@ -160,3 +160,35 @@ def test_a_real_arm_juggles_the_retargeted_task_in_lockstep(robot, tmp_path, dom
     summary = summarize(log, cycle_metrics(log, 'toss', {}), CYCLES)
     assert summary.tracking_rms < 0.005
     assert arm.kinematics.size == (7 if robot == 'panda' else 6)
+
+
+def test_taking_only_from_the_subscriptions_a_publish_marked_changes_nothing(model_path,
+                                                                             domain_id):
+    # The loop takes from a subscription only once a publisher of its topic has published
+    # (an empty take was most of its takes): the same run, sample for sample, as taking from
+    # every subscription in every round, which is what a wait set would find ready.
+    marked = _run(model_path, 5, domain_id)
+    original = LockstepLoop.__init__
+
+    def sweeping(self, *args, **kwargs):
+        original(self, *args, **kwargs)
+        direct = self._direct
+        run_round = direct.run_round
+
+        def every_one():
+            direct.sweep()
+            return run_round()
+        direct.run_round = every_one
+
+    LockstepLoop.__init__ = sweeping
+    try:
+        swept = _run(model_path, 5, 1 + (domain_id + 100) % 200)
+    finally:
+        LockstepLoop.__init__ = original
+    (_, a), (_, b) = marked, swept
+    assert marked[0].success and swept[0].success
+    for name in ('ee', 'setpoint', 'tracking_error', 'ball'):
+        np.testing.assert_array_equal(getattr(a, name).times, getattr(b, name).times)
+        np.testing.assert_array_equal(getattr(a, name).values, getattr(b, name).values)
+    assert [(e.time, e.name) for e in a.events] == [(e.time, e.name) for e in b.events]
+    assert marked[0].replans == swept[0].replans
