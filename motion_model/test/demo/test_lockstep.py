@@ -7,7 +7,11 @@ test asserts the run exactly: every cycle throws and catches, and a second run w
 seed gives the same summary and the same log, sample for sample.
 """
 
+import json
+import os
 import pathlib
+import subprocess
+import sys
 
 from motion_model.core import TaskModel
 from motion_model.demo.lockstep import LockstepLoop
@@ -47,9 +51,19 @@ def model_path(tmp_path_factory, trained):
     return path
 
 
-def _run(model_path, seed, domain):
+def _run(model_path, seed, domain, sweep=False):
+    """Run CYCLES in lockstep; with `sweep`, taking from every subscription in every round."""
     overrides = loop_overrides(model_path, seed, config_file('juggling_task.yaml'))
     loop = LockstepLoop(CONFIG, overrides, domain)
+    if sweep:
+        # What a wait set would find ready, instead of the subscriptions a publish marked.
+        direct = loop._direct
+        marked_round = direct.run_round
+
+        def every_one():
+            direct.sweep()
+            return marked_round()
+        direct.run_round = every_one
     try:
         result = loop.execute(CYCLES)
         return result, loop.recorder.log()
@@ -89,12 +103,17 @@ def _check_targets(trained, model_path, log):
     own = np.mean([d for t in templates.values() for d in t.own_distances])
     assert shape.startswith(f'target: shape distance: {summary.shape_distance * 1e3:.1f} mm, '
                             f'{summary.shape_distance / own:.2f} x')
+    # Two cycles of a model of 15: the lines' arithmetic, not the targets (the 20-cycle
+    # runs below must meet them).
     assert all(line.endswith((': met', ': NOT met')) for line in (release, catch, shape))
 
 
 def test_a_seeded_lockstep_run_is_exact_and_repeats(trained, model_path, domain_id):
     first = list(TaskModel.load(model_path).phases)[0]
-    runs = [_run(model_path, 3, domain_id), _run(model_path, 3, 1 + (domain_id + 100) % 200)]
+    # The second run takes from every subscription in every round: taking only from those a
+    # publish marked (an empty take was most of the loop's takes) must change nothing.
+    runs = [_run(model_path, 3, domain_id),
+            _run(model_path, 3, 1 + (domain_id + 100) % 200, sweep=True)]
     summaries = []
     for result, log in runs:
         assert result.success and result.cycles_completed == CYCLES, result.message
@@ -162,33 +181,44 @@ def test_a_real_arm_juggles_the_retargeted_task_in_lockstep(robot, tmp_path, dom
     assert arm.kinematics.size == (7 if robot == 'panda' else 6)
 
 
-def test_taking_only_from_the_subscriptions_a_publish_marked_changes_nothing(model_path,
-                                                                             domain_id):
-    # The loop takes from a subscription only once a publisher of its topic has published
-    # (an empty take was most of its takes): the same run, sample for sample, as taking from
-    # every subscription in every round, which is what a wait set would find ready.
-    marked = _run(model_path, 5, domain_id)
-    original = LockstepLoop.__init__
+ROOT = pathlib.Path(__file__).resolve().parents[3]
 
-    def sweeping(self, *args, **kwargs):
-        original(self, *args, **kwargs)
-        direct = self._direct
-        run_round = direct.run_round
 
-        def every_one():
-            direct.sweep()
-            return run_round()
-        direct.run_round = every_one
+@pytest.fixture(scope='module')
+def bundled_model(tmp_path_factory):
+    """Return the model the demo trains on the bundled recording (without its report)."""
+    from motion_model.training.train_task import train_task
+    path = tmp_path_factory.mktemp('bundled') / 'model.json'
+    train_task([str(ROOT / 'data' / 'juggling_demonstrations')],
+               config_file('juggling_task.yaml'), path, progress=False)
+    return path
 
-    LockstepLoop.__init__ = sweeping
-    try:
-        swept = _run(model_path, 5, 1 + (domain_id + 100) % 200)
-    finally:
-        LockstepLoop.__init__ = original
-    (_, a), (_, b) = marked, swept
-    assert marked[0].success and swept[0].success
-    for name in ('ee', 'setpoint', 'tracking_error', 'ball'):
-        np.testing.assert_array_equal(getattr(a, name).times, getattr(b, name).times)
-        np.testing.assert_array_equal(getattr(a, name).values, getattr(b, name).values)
-    assert [(e.time, e.name) for e in a.events] == [(e.time, e.name) for e in b.events]
-    assert marked[0].replans == swept[0].replans
+
+@pytest.mark.parametrize('seed', [0, 1])
+def test_the_demo_in_lockstep_catches_every_ball_and_meets_its_targets_as_recorded(
+        seed, bundled_model, tmp_path, domain_id):
+    # `motion-model demo --lockstep --seed K` on the bundled recording, its 20 cycles: strict,
+    # as the README quotes it from docs/results/lockstep_planar_seed<K>.json.  Lockstep is
+    # the same for a seed on one machine; numpy's last bits differ between CPUs and ball
+    # flights amplify them, so the continuous figures are held to the record within a margin
+    # and the counts exactly.
+    record = json.loads((ROOT / 'docs' / 'results' / f'lockstep_planar_seed{seed}.json')
+                        .read_text())
+    recorded = record['data']['runs']
+    assert recorded and all(r['lockstep'] and r['seed'] == seed for r in recorded)
+    run = subprocess.run(
+        [sys.executable, '-m', 'motion_model.cli', 'demo', '--lockstep', '--seed', str(seed),
+         '--model', str(bundled_model), '--no-pictures', '--out', str(tmp_path),
+         '--domain-id', str(domain_id)],
+        capture_output=True, text=True, timeout=500, env=dict(os.environ))
+    assert run.returncode == 0, (run.stdout + run.stderr)[-4000:]
+    summary = json.loads((tmp_path / 'demo_summary.json').read_text())
+    assert (summary['catches'], summary['tosses'], summary['drops']) == (20, 20, 0)
+    assert summary['refused_phases'] == 0 and summary['success']
+    assert summary['targets']['met'] == 3, summary['targets']
+    for before in recorded:
+        assert (before['catches'], before['targets']['met']) == (20, 3)
+        assert summary['tracking_rms'] == pytest.approx(before['tracking_rms'], abs=3e-4)
+        assert summary['replans'] == pytest.approx(before['replans'], rel=0.1)
+        assert summary['targets']['release_error'] == pytest.approx(
+            before['targets']['release_error'], abs=0.01)
