@@ -323,3 +323,33 @@ def test_the_reaching_demo_writes_the_summary_its_output_says(tmp_path, domain_i
     # Deterministic in simulated time: each such figure is one value over the two runs.
     for key in ('end-error', 'end-error-max', 'reach-end-error', 'reach-end-speed', 'jumps'):
         assert key in quoted and '-' not in quoted[key].split()[0], (key, quoted[key])
+
+
+def test_what_runs_beside_the_runs_starts_from_the_root_and_stops_with_all_it_started(
+        tmp_path):
+    import os
+    import time
+
+    from motion_model.testing.record_runs import _start_beside, _stop
+
+    # A shell that starts a grandchild in the background and loops: both must be gone after.
+    beside = _start_beside('sleep 300 & echo $! > child.pid; pwd > where.txt; '
+                           'while true; do sleep 0.05; done', tmp_path, tmp_path / 'out.txt')
+    for _ in range(200):
+        if (tmp_path / 'child.pid').is_file() and (tmp_path / 'where.txt').is_file():
+            break
+        time.sleep(0.05)
+    child = int((tmp_path / 'child.pid').read_text())
+    assert (tmp_path / 'where.txt').read_text().strip() == str(tmp_path)
+    assert beside.poll() is None
+    _stop(beside)
+    assert beside.poll() is not None
+    for _ in range(100):
+        try:
+            os.kill(child, 0)
+        except ProcessLookupError:
+            break
+        time.sleep(0.05)
+    else:
+        raise AssertionError(f'the background child {child} outlived _stop')
+    _stop(None)         # nothing beside: nothing to stop

@@ -4,13 +4,18 @@
 
     motion-model record docs/results/demo_planar.json --runs 3 --hogs 4
     motion-model record docs/results/demo_panda.json --runs 3 --demo '--robot panda'
+    motion-model record docs/results/demo_planar_beside_tests.json --runs 3 \
+        --beside 'make -C ../other test & make -C ../other demo; wait'
     motion-model record docs/results/reaching_panda.json --runs 2 --demo '--task
         motion_model/config/reaching_task.yaml --bag data/reaching_demonstrations --robot panda'
 
 Each run is ``motion-model demo OPTIONS --out TMP/run<k> --no-pictures`` in a process of its own,
 started from the checkout (``--root``, default the working directory); ``--hogs N`` runs N
 CPU-bound processes (``python3 -c 'while True: pass'``) beside every run, the load a quoted
-figure must hold under. The runs' ``demo_summary.json`` files are the record's data, and its
+figure must hold under; ``--beside "COMMAND"`` runs a shell command (from ``--root``) beside all
+the runs, started before the first and stopped, with everything it started, after the last: a
+second demo and a test suite, the competition a shared machine has (DDS traffic, many
+processes), not only CPU. The runs' ``demo_summary.json`` files are the record's data, and its
 figures the spread over the runs, as the README quotes them (:func:`figures`; a reaching
 task's runs have figures of their own, :func:`reaching_figures`). A run that fails is recorded
 as failed, never left out.
@@ -24,6 +29,7 @@ import os
 import pathlib
 import re
 import shlex
+import signal
 import subprocess
 import sys
 import tempfile
@@ -209,6 +215,27 @@ def _one_run(root: pathlib.Path, demo_args: Sequence[str], out: pathlib.Path,
     return document
 
 
+def _start_beside(command: str, root: pathlib.Path,
+                  output: pathlib.Path) -> subprocess.Popen[bytes] | None:
+    """Start ``command`` in a shell of its own process group (None: no command)."""
+    if not command:
+        return None
+    with output.open('wb') as sink:
+        return subprocess.Popen(command, shell=True, cwd=root, stdout=sink,
+                                stderr=subprocess.STDOUT, start_new_session=True)
+
+
+def _stop(process: subprocess.Popen[bytes] | None) -> None:
+    """Stop ``process`` and everything it started (its process group), at once."""
+    if process is None:
+        return
+    try:
+        os.killpg(process.pid, signal.SIGKILL)
+    except ProcessLookupError:
+        pass            # it ended, and took its group with it
+    process.wait()
+
+
 def run(args: argparse.Namespace) -> int:
     """Run the demo ``--runs`` times and write the record; see the module docstring."""
     root = pathlib.Path(args.root).resolve()
@@ -217,17 +244,29 @@ def run(args: argparse.Namespace) -> int:
         raise records.RecordError("--out is the record command's to choose: leave it out")
     runs = []
     started = records.stamp(root, MEASURES)
+    beside_note = f', and {args.beside!r}' if args.beside else ''
     with tempfile.TemporaryDirectory(prefix='motion_model_record_') as tmp:
-        for k in range(args.runs):
-            print(f'record: run {k + 1}/{args.runs}: motion-model demo '
-                  f'{shlex.join(demo_args)} (beside {args.hogs} hogs)', flush=True)
-            runs.append(_one_run(root, demo_args, pathlib.Path(tmp) / f'run{k}', args.hogs))
-            print(f'record: run {k + 1}: {said(runs[-1])}', flush=True)
+        beside = _start_beside(args.beside, root, pathlib.Path(tmp) / 'beside.txt')
+        try:
+            for k in range(args.runs):
+                print(f'record: run {k + 1}/{args.runs}: motion-model demo '
+                      f'{shlex.join(demo_args)} (beside {args.hogs} hogs{beside_note})',
+                      flush=True)
+                runs.append(_one_run(root, demo_args, pathlib.Path(tmp) / f'run{k}',
+                                     args.hogs))
+                if beside is not None:
+                    runs[-1]['beside_running'] = beside.poll() is None
+                print(f'record: run {k + 1}: {said(runs[-1])}', flush=True)
+        finally:
+            _stop(beside)
     command = (f'motion-model record {args.record} --runs {args.runs} --hogs {args.hogs} '
-               f'--demo {shlex.quote(shlex.join(demo_args))}')
+               f'--demo {shlex.quote(shlex.join(demo_args))}'
+               + (f' --beside {shlex.quote(args.beside)}' if args.beside else ''))
     quoted = figures(runs)
-    records.write(pathlib.Path(args.record), root, command, MEASURES, quoted,
-                  {'hogs': args.hogs, 'demo_args': demo_args, 'runs': runs}, started)
+    data: dict[str, Any] = {'hogs': args.hogs, 'demo_args': demo_args, 'runs': runs}
+    if args.beside:
+        data['beside'] = args.beside
+    records.write(pathlib.Path(args.record), root, command, MEASURES, quoted, data, started)
     for key, text in quoted.items():
         print(f'  {key}: {text}')
     print(f'wrote {args.record}')
@@ -244,6 +283,9 @@ def register_cli(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument('--runs', type=int, default=3, help='demo runs (default 3)')
     p.add_argument('--hogs', type=int, default=0,
                    help='CPU-bound processes beside every run (default 0)')
+    p.add_argument('--beside', default='', metavar='"COMMAND"',
+                   help='a shell command run beside all the runs (from --root), stopped '
+                   'after the last, e.g. a second demo and make test in another checkout')
     p.add_argument('--root', default=os.curdir,
                    help='the checkout whose code is measured (default: here)')
     p.add_argument('--demo', default='', metavar='"OPTIONS"',
