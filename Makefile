@@ -110,12 +110,14 @@ demo: env
 
 # The loop for SOAK_MINUTES with faults injected at random (seeded) times; a table and
 # out/soak/soak_report.json; exits non-zero when a target is missed. Not part of `make test`
-# (its 2-minute version is: motion_model/test/demo/test_soak.py).
+# (its 2-minute version is: motion_model/test/demo/test_soak.py). SOAK_RECORD=FILE also writes
+# the record the README quotes (docs/results/soak.json).
 SOAK_MINUTES ?= 30
 SOAK_SEED ?= 0
+SOAK_RECORD ?=
 soak: env
 	$(RUN) motion-model soak --minutes $(SOAK_MINUTES) --seed $(SOAK_SEED) \
-		--bag data/juggling_demonstrations --out out/soak
+		--bag data/juggling_demonstrations --out out/soak $(if $(SOAK_RECORD),--record $(SOAK_RECORD))
 
 # TESTS: the test paths to run (default: all of them).
 TESTS ?= motion_model/test

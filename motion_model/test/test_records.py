@@ -353,3 +353,13 @@ def test_what_runs_beside_the_runs_starts_from_the_root_and_stops_with_all_it_st
     else:
         raise AssertionError(f'the background child {child} outlived _stop')
     _stop(None)         # nothing beside: nothing to stop
+
+
+def test_without_paths_cuts_each_absolute_path_to_its_last_part_and_nothing_else():
+    data = {'log': 'at /var/tmp/run7/logs/arm_sim.log: a traceback', 'n': 3,
+            'lines': ['urdf=/opt/venv/share/planar_arm.urdf', '20/20 catches, 3.5 m/s',
+                      'a fraction 1/2', '/etc/'], 'none': None}
+    assert records.without_paths(data) == {
+        'log': 'at arm_sim.log: a traceback', 'n': 3,
+        'lines': ['urdf=planar_arm.urdf', '20/20 catches, 3.5 m/s', 'a fraction 1/2', ''],
+        'none': None}

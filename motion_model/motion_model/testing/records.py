@@ -199,6 +199,25 @@ def stale(record: Mapping[str, Any], root: pathlib.Path) -> int:
     return count + (1 if record.get('dirty') else 0)
 
 
+#: An absolute path (two parts or more), and its last part.
+_PATH = re.compile(r'(?<![\w.])/(?:[\w.+-]+/)+([\w.+-]*)')
+
+
+def without_paths(data: Any) -> Any:
+    """Return ``data`` (JSON: dicts, lists, text) with each absolute path cut to its last part.
+
+    A committed record is read on other machines, where this one's directories say nothing
+    (the logs' place, a broken model's copy, the URDF in the virtual environment).
+    """
+    if isinstance(data, str):
+        return _PATH.sub(r'\1', data)
+    if isinstance(data, dict):
+        return {key: without_paths(value) for key, value in data.items()}
+    if isinstance(data, list):
+        return [without_paths(value) for value in data]
+    return data
+
+
 def span(values: Sequence[float], digits: int, unit: str = '') -> str:
     """Format the spread of runs' values as a page quotes it: ``1.5-2.0 mm`` (one: ``1.7 mm``).
 

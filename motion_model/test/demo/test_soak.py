@@ -218,7 +218,8 @@ def test_a_two_minute_soak_survives_every_fault(tmp_path, domain_id):
     out = tmp_path / 'soak'
     result = subprocess.run(
         [sys.executable, '-m', 'motion_model.cli', 'soak', '--minutes', '2', '--seed', '0',
-         '--out', str(out), '--domain-id', str(domain_id)],
+         '--out', str(out), '--domain-id', str(domain_id),
+         '--record', str(tmp_path / 'soak_record.json')],
         capture_output=True, text=True, timeout=280, env=dict(os.environ))
     output = result.stdout + result.stderr
     report_file = out / 'soak_report.json'
@@ -255,3 +256,15 @@ def test_a_two_minute_soak_survives_every_fault(tmp_path, domain_id):
     assert result.returncode == (1 if missed else 0), output[-3000:]
     assert missed == [], {name: report['targets'][name] for name in missed}
     assert 'soak: report in' in result.stdout
+    # Its record: the figures the README quotes, from this report, and no path of the machine.
+    record = json.loads((tmp_path / 'soak_record.json').read_text())
+    figures = record['figures']
+    assert figures['catches'] == str(report['catches'])
+    assert figures['points-beyond'] == '0' and figures['crashes'] == '0'
+    assert figures['targets'] == f"{len(report['targets'])}/{len(report['targets'])} met"
+    assert all(figures[f'fault-{kind}-injected'] == str(entry['injected'])
+               for kind, entry in summary.items())
+    assert record['data']['catches'] == report['catches']
+    assert record['command'].startswith('motion-model soak --minutes 2 --seed 0 --record ')
+    # (The command names the record as it was given: here a path of pytest's.)
+    assert str(tmp_path) not in json.dumps(record['data'])

@@ -13,7 +13,8 @@ from typing import Any, Dict, List, Sequence, Tuple
 from motion_model.testing.soak.schedule import Fault, FAULT_KINDS
 
 __all__ = ['TARGETS', 'RSS_GROWTH_LIMIT', 'DROP_RATE_LIMIT', 'RESUME_DEADLINE_S',
-           'fault_summary', 'rss_growth', 'drop_rate', 'targets', 'table_lines']
+           'fault_summary', 'rss_growth', 'drop_rate', 'targets', 'table_lines',
+           'record_figures']
 
 RSS_GROWTH_LIMIT = 0.10
 # The loop has resumed after a fault when it catches a ball tossed after the fault's end within
@@ -161,3 +162,41 @@ def table_lines(report: Dict[str, Any]) -> List[str]:
         lines.append(f"{'met' if entry['met'] else 'MISSED':<7}{name}: {entry['value']} "
                      f"({entry['target']})")
     return lines
+
+
+def record_figures(report: Dict[str, Any]) -> Dict[str, str]:
+    """Return the figures of a finished soak as its record quotes them (key -> text).
+
+    What :func:`table_lines` prints, as the README quotes it: the loop's counts, the limit
+    checks, the largest memory growth, each fault kind's count, how many the loop resumed
+    after and the time to the next catch, and the targets met.
+    """
+    limits, goals = report['limits'], report['goals']
+    out = {
+        'minutes': f"{report['duration_s'] / 60:.1f} min", 'seed': str(report['seed']),
+        'cycles': str(report['cycles']), 'catches': str(report['catches']),
+        'drops': str(report['drops']), 'tosses': str(report['tosses']),
+        'goals-accepted': str(goals['accepted']), 'goals-succeeded': str(goals['succeeded']),
+        'goals-rejected': str(goals['rejected']), 'crashes': str(len(report['crashes'])),
+        'stalls': str(len(report['stalls'])),
+        'trajectories-checked': str(limits['messages']), 'points-checked': str(limits['points']),
+        'hand-plans-checked': str(limits['hand_messages']),
+        'points-beyond': str(limits['points_beyond']),
+        'spline-beyond': str(limits['interpolated_beyond_messages']),
+        'spline-speed-ratio': f"{limits['interpolated_speed_ratio']:.3f}",
+    }
+    growths = [row['growth'] for row in report['rss'] if row['growth'] is not None]
+    if growths:
+        out['rss-growth-max'] = f'{100 * max(growths):+.1f} %'
+    for row in report['rss']:
+        if row['end_bytes'] is not None:
+            out[f"rss-end-{row['node']}"] = f"{row['end_bytes'] / 2 ** 20:.0f} MB"
+    for kind, entry in report['fault_summary'].items():
+        out[f'fault-{kind}-injected'] = str(entry['injected'])
+        out[f'fault-{kind}-resumed'] = str(entry['resumed'])
+        catch = entry.get('resume_catch_s')
+        if catch is not None:
+            out[f'fault-{kind}-to-catch'] = f"{catch['median']:.2f} / {catch['max']:.2f} s"
+    met = sum(entry['met'] for entry in report['targets'].values())
+    out['targets'] = f"{met}/{len(report['targets'])} met"
+    return out

@@ -34,10 +34,12 @@ from typing import Any, Callable, Dict, List, TYPE_CHECKING
 from motion_model.core.segmentation import TaskSpec
 from motion_model.demo import loop_config
 from motion_model.demo import run as demo
+from motion_model.testing import records
+from motion_model.testing.record_runs import MEASURES
 from motion_model.testing.soak.faults import corrupt_copies, FaultInjector
 from motion_model.testing.soak.processes import NODES, RECORDING_NS, SoakNodes
-from motion_model.testing.soak.report import (fault_summary, RESUME_DEADLINE_S, table_lines,
-                                              targets)
+from motion_model.testing.soak.report import (fault_summary, record_figures, RESUME_DEADLINE_S,
+                                              table_lines, targets)
 from motion_model.testing.soak.schedule import (Fault, first_after, first_fresh_catch, schedule,
                                                 SoakError)
 import numpy as np
@@ -238,6 +240,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help='output directory (the report, the logs, the broken models)')
     parser.add_argument('--report', default=None,
                         help='JSON report file (default: OUT/soak_report.json)')
+    parser.add_argument('--record', default=None, metavar='RECORD.json',
+                        help='also write the record of the figures (docs/results/, stamped '
+                        'with the commit, the CPU and the load) that the README quotes')
     parser.add_argument('--warmup', type=float, default=20.0,
                         help="seconds after its start before a node's first memory sample and "
                         'before the first fault')
@@ -265,6 +270,7 @@ def run(args: argparse.Namespace) -> int:
     report_path = pathlib.Path(args.report) if args.report else out / 'soak_report.json'
     signal.signal(signal.SIGINT, demo.INTERRUPT.handle)
     signal.signal(signal.SIGTERM, demo.INTERRUPT.handle)
+    started = records.stamp(pathlib.Path.cwd(), MEASURES) if args.record else None
     try:
         schedule(np.random.default_rng(0), args.minutes * 60.0, args.warmup, args.tail,
                  args.fault_interval)   # too short a run fails here, before anything starts
@@ -283,11 +289,27 @@ def run(args: argparse.Namespace) -> int:
     for line in table_lines(report):
         print(line)
     print(f'soak: report in {report_path}')
+    if args.record:
+        _write_record(args, report, started)
     missed = [name for name, entry in report['targets'].items() if not entry['met']]
     if missed:
         print(f"soak: targets missed: {', '.join(missed)}", file=sys.stderr)
         return 1
     return 0
+
+
+def _write_record(args: argparse.Namespace, report: Dict[str, Any],
+                  started: Dict[str, Any] | None) -> None:
+    """Write the soak's record: its figures, and the report as the data they come from."""
+    bag = getattr(args, 'bag', None)
+    command = (f'motion-model soak --minutes {args.minutes:g} --seed {args.seed} '
+               + (f'--bag {bag} ' if bag and not os.path.isabs(bag) else '')
+               + f'--record {args.record}')
+    # The report as its JSON file has it, without the paths of this machine.
+    data = records.without_paths(json.loads(json.dumps(report, default=str)))
+    records.write(pathlib.Path(args.record), pathlib.Path.cwd(), command, MEASURES,
+                  record_figures(report), data, started)
+    print(f'soak: record in {args.record}')
 
 
 #: ``motion-model soak``: ``COMMAND.register(subparsers)``, ``COMMAND.main(argv)``.
