@@ -261,11 +261,12 @@ def _check(case: Case, executor: str, result: dict[str, Any], ticks: Any) -> Non
         if received < MIN_SHARE * sent:
             raise RuntimeError(f'{executor}, {case.label}: {topic}: received {received} of the '
                                f'{sent} messages sent in the {wall:.1f} s window (under '
-                               f'{MIN_SHARE:.0%}): the CPU figure would not be that of '
-                               f'{STREAM_HZ:g} Hz')
+                               f'{MIN_SHARE:.0%}, load average {os.getloadavg()[0]:.1f}): '
+                               f'the CPU figure would not be that of {STREAM_HZ:g} Hz')
     if case.timer and result['ticks'] < MIN_SHARE * TICK_HZ * wall:
         raise RuntimeError(f'{executor}, {case.label}: {result["ticks"]} ticks in the '
-                           f'{wall:.1f} s window, under {MIN_SHARE:.0%} of {TICK_HZ:g} Hz')
+                           f'{wall:.1f} s window, under {MIN_SHARE:.0%} of {TICK_HZ:g} Hz '
+                           f'(load average {os.getloadavg()[0]:.1f})')
 
 
 def _share(result: dict[str, Any]) -> float:
