@@ -7,7 +7,8 @@ written as JSON to ``bench/results.json`` (or ``--json PATH``), and, on a full r
 between its two ``RESULTS_BEGIN`` / ``RESULTS_END`` marker lines (the rest of that page is
 hand-written and left alone), and as the record ``docs/results/bench.json`` (stamped with the
 commit, the machine and the load: :mod:`motion_model.testing.records`), which the README and
-docs/ quote the figures from.  Exit status: 1 if a module failed (or, with ``--strict``, if a
+docs/ quote the figures from (``--record PATH``: that record instead, also of a run with
+``-k``).  Exit status: 1 if a module failed (or, with ``--strict``, if a
 target was missed), else 0.
 """
 
@@ -141,6 +142,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument('--docs', type=pathlib.Path,
                         help='page whose results section to rewrite (default: '
                              'docs/benchmarks.md on a full run, none with -k)')
+    parser.add_argument('--record', type=pathlib.Path,
+                        help='the record to write (default: docs/results/bench.json on a full '
+                             'run, none with -k), e.g. docs/results/bench_executor.json')
     parser.add_argument('--strict', action='store_true',
                         help='exit with status 1 when a target is missed')
     args = parser.parse_args(argv)
@@ -189,14 +193,20 @@ def main(argv: list[str] | None = None) -> int:
     if page is not None:
         write_docs(page, markdown(rows, info, created, timings, failures))
         print(f'wrote the figures into {page}', file=sys.stderr)
-    if args.pattern is None and not failures:
+    record = args.record or (RECORD if args.pattern is None else None)
+    if record is not None and not failures:
         keys = [figure_key(row) for row in rows]
         twice = sorted({key for key in keys if keys.count(key) > 1})
         if twice:
             raise SystemExit(f'bench rows with the same figure key: {", ".join(twice)}')
-        records.write(RECORD, HERE.parent, 'make bench', MEASURES,
+        command = ('make bench' if args.pattern is None and args.record is None else
+                   'python bench/run_all.py'
+                   + (f' -k {args.pattern}' if args.pattern is not None else '')
+                   + f' --record {args.record}')
+        records.write(record, HERE.parent, command, MEASURES,
                       {figure_key(row): figure_text(row) for row in rows}, document, started)
-        print(f'wrote the record {RECORD.relative_to(HERE.parent)}', file=sys.stderr)
+        print(f'wrote the record {args.record or RECORD.relative_to(HERE.parent)}',
+              file=sys.stderr)
     if failures or (args.strict and missed):
         return 1
     return 0
