@@ -878,7 +878,11 @@ def test_a_signal_replaces_the_controllers_goal_with_the_hold(domain_id, ros_nod
     plan, hold = hands.messages[-2:]
     assert len(plan.points) > 1 and len(hold.points) == 1
     _, plan_end, _ = _hand(plan)
-    assert len(last) > 10 and np.ptp(last, axis=0).max() < 1e-3, np.ptp(last, axis=0)
+    # No ee_pose after the stop: the arm stopped publishing, or the test stopped hearing it
+    # (once in CI); the arm's own log tells which.
+    assert len(last) > 10, (f'{len(last)} ee_pose in the 0.5 s after the stop; arm_sim: '
+                            + arm.output()[-3000:])
+    assert np.ptp(last, axis=0).max() < 1e-3, np.ptp(last, axis=0)
     assert_held(last[-1], joints.messages[-1], plan_end[-1])
 
 
