@@ -110,10 +110,11 @@ class _Direct:
     empty take costs 4 us, and all but a few of the loop's 600 000 takes a run were empty, a
     sixth of its time.  In one process a message reaches its subscribers' queues within
     ``publish()``, so every publisher of the nodes (those made later too: a lifecycle node
-    makes its own at configure) marks the subscriptions of its topic when it publishes; a
-    take that finds nothing unmarks one.  What no publisher of the loop's sends (a latched
-    message a subscription gets once its endpoints match) is taken by :meth:`sweep`, which
-    marks them all.  The order in which the callbacks run is the same either way.
+    makes its own at configure; :meth:`sweep` finds those) marks the subscriptions of its topic
+    when it publishes; a take that finds nothing unmarks one.  What no watched publisher sends
+    (a latched message a subscription gets once its endpoints match, a new publisher's) is
+    taken after :meth:`sweep`, which marks them all.  The order in which the callbacks run is
+    the same either way.
     """
 
     def __init__(self, nodes: Sequence[Node]) -> None:
@@ -154,7 +155,11 @@ class _Direct:
             setattr(publisher, 'publish', marking)
 
     def sweep(self) -> None:
-        """Mark every subscription: the next round takes from each."""
+        """Mark every subscription (the next round takes from each); watch new publishers.
+
+        Not every round: until a sweep, what a publisher made meanwhile sends is taken by it.
+        """
+        self._watch_publishers()
         self._marked = [True] * len(self._subscriptions)
 
     def run_round(self) -> int:
@@ -176,8 +181,6 @@ class _Direct:
                 continue
             ran += 1
             _settle(subscription.callback(taken[0]), subscription)
-        if ran:
-            self._watch_publishers()
         return ran
 
 
