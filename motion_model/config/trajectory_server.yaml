@@ -69,6 +69,10 @@
     # then, and the trajectory sent after the replan starts there (longer than the replan and
     # the inverse kinematics take, or the arm gets the trajectory after its start).
     handoff_lead_s: 0.05
+    # The tick in trajectory mode [Hz] (at most rate_hz; 'stream' ticks at rate_hz): the arm
+    # has the whole plan, so the tick only stands in for a silent ee_pose (the end criteria
+    # see the plan's rows then), stops a run and waits for the arm. Read only.
+    trajectory_tick_hz: 50.0
     # Points per second of the trajectories sent: every k-th plan row (at most rate_hz) and
     # the last; the controller interpolates quintic splines between them. Read only.
     trajectory_rate_hz: 50.0

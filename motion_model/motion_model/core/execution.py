@@ -382,6 +382,7 @@ class TaskExecutor:
     def _halt(self, t: float, message: str, safe_stop: bool) -> None:
         if self._run is None:
             return
+        self._follow_clock(t)
         if self._plan is not None and self._run.phase_started:
             self._notices.append(PhaseNotice('end', self._plan.phase.name, self._phase_count - 1,
                                              t, 'stopped', self._plan.phase.conditions,
@@ -407,6 +408,7 @@ class TaskExecutor:
         self._state.pose_time = float(t)
         if self._run is not None:
             self._run.pose_heard = True
+            self._follow_clock(float(t))
             self._feed(float(t), p)
 
     def on_event(self, t: float, name: str, stamp: float | None = None) -> None:
@@ -497,6 +499,7 @@ class TaskExecutor:
             state.recent_target_time = float(t)
         if self._plan is None or self._run is None or not self._run.phase_started:
             return False
+        self._follow_clock(float(t))
         return self._replan_target(self._plan, t, p, when)
 
     def _outside_workspace(self, p: FloatArray) -> str:
@@ -561,6 +564,7 @@ class TaskExecutor:
         # The deviation carried to the hand-off: the arm's pose against the row planned for
         # the pose's own time (a pose that arrives late must not count the plan's progress
         # since it was measured as error), else the error against the row sent now.
+        self._follow_clock(float(t))
         now = max(plan.sent, 0)
         pose = self._state.pose
         if pose is not None and self._pose_fresh(t):
@@ -605,10 +609,8 @@ class TaskExecutor:
             if self._hold is None:
                 return None
             return Setpoint(self._hold, self._zero, '', 1.0, self.cycle, self._applies(t))
-        k = int(np.searchsorted(plan.times, t + 0.5 / self.config.rate_hz, side='right')) - 1
+        k = plan.sent = self._row_at(plan, t)
         last = plan.times.shape[0] - 1
-        k = min(max(k, plan.sent, 0), last)
-        plan.sent = k
         # Past the end (waiting for an end criterion such as a catch): hold still.
         holding = k == last and t > plan.end_time + 1.0 / self.config.rate_hz
         velocity = self._zero if holding else plan.velocities[k]
@@ -635,6 +637,24 @@ class TaskExecutor:
         # A new phase's grid starts at its boundary sample, up to a row off the last one's.
         self._setpoint_time = max(self._setpoint_time, t)
         return self._setpoint_time
+
+    def _row_at(self, plan: PhasePlan, t: float) -> int:
+        """Return the row due at `t`: the nearest on the grid, never before one handed out."""
+        k = int(np.searchsorted(plan.times, t + 0.5 / self.config.rate_hz, side='right')) - 1
+        return min(max(k, plan.sent, 0), plan.times.shape[0] - 1)
+
+    def _follow_clock(self, t: float) -> None:
+        """When the arm executes whole trajectories, count the row it executes at `t` as sent.
+
+        Such an arm has every row of the plan, whenever :meth:`step` last ran: what reads
+        ``sent`` (a tracking error's deviation, the hold at a phase's end, a stop) then reads
+        the clock's row, not a tick's, however seldom or late the ticks come.  A setpoint
+        stream has only the rows the ticks handed out.
+        """
+        plan = self._plan
+        if (self.config.executes_trajectories and plan is not None and self._run is not None
+                and self._run.phase_started):
+            plan.sent = self._row_at(plan, t)
 
     def _pose_fresh(self, t: float) -> bool:
         return t - self._state.pose_time <= self.config.pose_timeout_s

@@ -81,6 +81,12 @@ class ExecutorConfig:
         of its phase at most this many times longer (>= 1), before it is refused.  Not in the
         phase whose end the world sets: there a replan keeps the largest share of its change
         that meets the limits (see :func:`~motion_model.core.phase_plan.fit_limits`).
+    executes_trajectories : bool
+        The arm executes whole trajectories (the server's trajectory output), not a stream of
+        the setpoints :meth:`~motion_model.core.execution.TaskExecutor.step` hands out: it has
+        every row of the plan, so the row due at a time counts as handed out then, however
+        seldom the ticks come (a tracking error's deviation, the hold at a phase's end or a
+        stop read it).
     workspace_min, workspace_max : tuple of 3 floats
         The corners ``[x, y, z]`` [m] of the box a target must lie in (faces included), in the
         frame of the positions; a target outside it is refused and nothing is planned toward
@@ -104,6 +110,7 @@ class ExecutorConfig:
     max_velocity: float = 0.0
     max_acceleration: float = 0.0
     max_time_scale: float = 4.0
+    executes_trajectories: bool = False
     workspace_min: Tuple[float, float, float] = _NO_MIN
     workspace_max: Tuple[float, float, float] = _NO_MAX
 

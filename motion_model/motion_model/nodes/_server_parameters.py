@@ -85,6 +85,10 @@ PARAMETERS: tuple[Param, ...] = DESCRIPTION_PARAMETERS + (
     Param('handoff_lead_s', 0.05, 'A replan takes over this far ahead of now [s]: the arm keeps '
           'what it executes until then, and the trajectory sent after a replan starts there.',
           (0.0, 10.0), feeds=EXECUTOR),
+    Param('trajectory_tick_hz', 50.0, "The tick's rate in trajectory output mode [Hz] (at most "
+          "rate_hz; 'stream' ticks at rate_hz): the arm has the whole plan, and the tick only "
+          'stands in for a silent ee_pose, stops a run, and waits for the arm' + _RESTART,
+          (1.0, 2000.0), read_only=True),
     Param('trajectory_rate_hz', 50.0, 'Points per second of the trajectories sent (every k-th '
           'row of the plan, at most rate_hz, and its last row)' + _RESTART, (1.0, 2000.0),
           read_only=True),

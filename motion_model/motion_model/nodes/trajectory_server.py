@@ -113,7 +113,11 @@ class TrajectoryServerNode(LifecycleNode):
         # an idle server does nothing at 200 Hz.
         # Not `_timers`: rclpy's Node keeps its own timers under that name.
         self._ticking = True
-        self._run_timers = [self.create_timer(1.0 / self._rate_hz, self._on_timer),
+        # A stream needs a setpoint every row; whole trajectories need the tick only for the
+        # end criteria's fallback, the stops and the wait (the executor follows the clock).
+        self._tick_hz = (self._rate_hz if self._outputs.stream
+                         else min(self._rate_hz, float(param('trajectory_tick_hz').value)))
+        self._run_timers = [self.create_timer(1.0 / self._tick_hz, self._on_timer),
                             self.create_timer(_FEEDBACK_PERIOD_S, self._runs.feedback),
                             self.create_timer(_PATH_PERIOD_S, self._on_path_timer)]
         self.create_timer(float(param('diagnostics_period_s').value), self._publish_diagnostics)
@@ -289,7 +293,8 @@ class TrajectoryServerNode(LifecycleNode):
 
     def _config_from_parameters(self) -> ExecutorConfig:
         values = {p.name: self.get_parameter(p.name).value for p in PARAMETERS}
-        return ExecutorConfig(**fed(PARAMETERS, EXECUTOR, values))
+        return ExecutorConfig(**fed(PARAMETERS, EXECUTOR, values),
+                              executes_trajectories=not self._outputs.stream)
 
     def _on_set_parameters(self, params: list[Any]) -> SetParametersResult:
         """Hand the executor's settings to ExecutorConfig, which validates them."""
@@ -372,7 +377,7 @@ class TrajectoryServerNode(LifecycleNode):
             return
         self._runs.start_waiting()
         t = self.now()
-        self._stats.tick(t, 1.0 / self._rate_hz)
+        self._stats.tick(t, 1.0 / self._tick_hz)
         setpoint = executor.step(t)
         self.handle_notices(executor)
         if setpoint is not None:

@@ -439,6 +439,30 @@ def test_a_late_pose_is_compared_with_the_row_planned_for_its_own_time(model, sp
     assert_allclose(velocity, plan.velocities[k - 1, [0, 2]], atol=1e-9)
 
 
+@pytest.mark.parametrize('trajectories', [True, False])
+def test_an_arm_with_whole_trajectories_is_at_the_clocks_row_between_ticks(model, spec,
+                                                                           trajectories):
+    # No tick for 48 ms, poses at 250 Hz meanwhile. An arm executing whole trajectories has
+    # every row: a stop holds the row due at the stop, not the last tick's (and a pose is
+    # compared with the row due at its time). A setpoint stream has only what the ticks
+    # handed out.
+    ex = make(model, spec, tracking_error_threshold_m=0.02, executes_trajectories=trajectories)
+    ex.start(0.0, phase='down')
+    ex.on_pose(0.0, np.array([0.40, 0.0, 0.25]))
+    t, _ = run_until(ex, 0.0, lambda e, n: e.tau > 0.3)
+    ticked = ex.plan().handed_out - 1
+    later = t + 0.048               # 12 poses, no tick
+    plan = copy_plan(ex.plan())
+    for when in np.arange(t + 0.004, later + 1e-9, 0.004):
+        row = int(np.argmin(np.abs(plan.times - when)))
+        ex.on_pose(float(when), plan.positions[row])
+    due = int(np.argmin(np.abs(plan.times - later)))
+    assert due - ticked >= 9
+    assert ex.plan().handed_out - 1 == (due if trajectories else ticked)
+    ex.stop(later)
+    assert_allclose(ex.hold, plan.positions[due if trajectories else ticked])
+
+
 def test_without_a_pose_the_actual_state_is_the_setpoint_minus_the_error(model, spec):
     ex, t, _ = _start_down(model, spec, tracking_error_threshold_m=0.02)
     plan = copy_plan(ex.plan())
