@@ -83,6 +83,23 @@ def _override(text: str) -> Tuple[str, str, Any]:
     return node, name, parsed
 
 
+def _apply_sets(sets: Sequence[Tuple[str, str, Any]], nodes: Dict[str, Dict[str, Any]]) -> None:
+    """Apply the ``--set`` overrides to the nodes' parameters; an unknown node is an error.
+
+    A whole number given for a parameter whose YAML default is a float is that float: rclpy
+    refuses an integer for a double parameter (``rate=200`` means 200.0).
+    """
+    for node, name, value in sets:
+        if node not in nodes:
+            raise DemoError(f'--set {node}.{name}: no such node; expected one of '
+                            f'{", ".join(nodes)}')
+        default = loop_config.yaml_parameters(node).get(name)
+        if (isinstance(default, float) and isinstance(value, int)
+                and not isinstance(value, bool)):
+            value = float(value)
+        nodes[node][name] = value
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Add the demo's own options to `parser` (the shared ones: :data:`COMMAND`)."""
     parser.add_argument('--out', default='out', help='output directory')
@@ -343,11 +360,7 @@ def _run_reaching(args: argparse.Namespace, out: pathlib.Path,
                                                 definition.retarget)
     nodes = {'reaching_world': {**world, **scaled['reaching_world']},
              'arm_sim': overrides['arm_sim'], 'trajectory_server': scaled['trajectory_server']}
-    for node, name, value in args.set:
-        if node not in nodes:
-            raise DemoError(f'--set {node}.{name}: no such node; expected one of '
-                            f'{", ".join(nodes)}')
-        nodes[node][name] = value
+    _apply_sets(args.set, nodes)
     t0 = time.monotonic()
     cpu0 = cpu_seconds(os.getpid())
     try:
@@ -499,11 +512,7 @@ def run_loop(args: argparse.Namespace, out: pathlib.Path, model_path: pathlib.Pa
     overrides = loop_config.loop_overrides(model_path, args.seed, args.task, args.robot)
     overrides['trajectory_server']['output_mode'] = args.mode
     overrides['arm_sim']['input_mode'] = args.mode
-    for node, name, value in args.set:
-        if node not in overrides:
-            raise DemoError(f'--set {node}.{name}: no such node; expected one of '
-                            f'{", ".join(overrides)}')
-        overrides[node][name] = value
+    _apply_sets(args.set, overrides)
     if args.lockstep:
         log, result, run_time, cpu, printed = _run_lockstep(args, overrides, domain,
                                                             phase_order, templates)

@@ -359,6 +359,21 @@ def test_set_overrides_parse_as_ros_parameters():
         _override('rate_hz=250')
 
 
+def test_a_whole_number_set_for_a_float_parameter_is_a_float():
+    # rclpy refuses an integer for a double parameter: rate_hz=200 must arrive as 200.0.
+    from motion_model.demo.run import _apply_sets, DemoError
+    nodes = {'trajectory_server': {}, 'arm_sim': {}}
+    _apply_sets([('trajectory_server', 'trajectory_tick_hz', 200),
+                 ('trajectory_server', 'seed', 3),
+                 ('arm_sim', 'use_acceleration_feedforward', False)], nodes)
+    value = nodes['trajectory_server']['trajectory_tick_hz']
+    assert value == 200.0 and isinstance(value, float)
+    assert isinstance(nodes['trajectory_server']['seed'], int)     # an integer parameter
+    assert nodes['arm_sim']['use_acceleration_feedforward'] is False
+    with pytest.raises(DemoError, match='no such node; expected one of trajectory_server'):
+        _apply_sets([('juggling_wrld', 'seed', 1)], nodes)
+
+
 @pytest.mark.parametrize('name', ['planar', 'panda', 'ur5'])
 def test_the_servers_workspace_moves_with_a_retargeted_task(name):
     # A box left in the demonstration's frame refuses every target of a robot's task.
