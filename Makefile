@@ -73,9 +73,16 @@ RUN := . scripts/env.sh &&
 .PHONY: env demo soak test bench docs lint clean
 env: $(INSTALL)/.built
 
+# uv installs the pinned set (about 1.6 GB of wheels) in 10-20 s where pip takes two minutes.
+# It copies from its cache instead of hard-linking: fix_wheel_paths.py rewrites files in
+# place. --native-tls: the system's certificates, as pip uses them (a proxy's CA included).
+UV_VERSION := 0.13.8
+UV_INSTALL = $(VENV)/bin/uv pip install --quiet --native-tls --link-mode copy \
+	--python $(VENV)/bin/python
 $(VENV)/.installed: $(REQUIREMENTS) scripts/fix_wheel_paths.py
 	@test -x $(VENV)/bin/python || $(PYTHON) -m venv $(VENV)
-	$(VENV)/bin/pip install --quiet -r $(REQUIREMENTS)
+	$(VENV)/bin/pip install --quiet uv==$(UV_VERSION)
+	$(UV_INSTALL) -r $(REQUIREMENTS)
 	$(VENV)/bin/python scripts/fix_wheel_paths.py
 	@touch $@
 
@@ -129,7 +136,7 @@ bench: env $(VENV)/.bench-installed
 
 # The peers the LASA benchmark compares against (bench-only: not in requirements.txt).
 $(VENV)/.bench-installed: bench/requirements.txt $(VENV)/.installed
-	$(VENV)/bin/pip install --quiet -r bench/requirements.txt
+	$(UV_INSTALL) -r bench/requirements.txt
 	@touch $@
 
 # The reference pages generated from the code (docs/nodes/, docs/task-file.md); test_docs.py
