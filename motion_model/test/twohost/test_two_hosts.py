@@ -280,7 +280,8 @@ def check_loop(robot, logs):
         'ee_pose': robot['ee_pose'], 'run_s': round(run_s, 2),
         'connected_s': round(robot['connected_s'], 2),
         'tracker_hz': round((count - 1) / (last - first), 1) if count > 1 else 0.0,
-        'cpu': f'{_cpu()}, load average {os.getloadavg()[0]:.1f}'}
+        'cpu': f'{_cpu()}, load average {os.getloadavg()[0]:.1f}',
+        'load': round(os.getloadavg()[0], 2)}
     # The tracker's stream reached the robot PC as well.
     assert count > 100, figures
     return delays, figures
@@ -300,9 +301,19 @@ def _cpu():
     return 'unknown CPU'
 
 
+#: A file the tests append their figures to, one JSON line a loop test
+#: (``scripts/record_two_hosts.py`` sets it and makes docs/results/two_hosts.json of them).
+FIGURES_VARIABLE = 'MOTION_MODEL_TWOHOST_FIGURES'
+
+
 def _report(title, figures, traffic, link=None):
     print(f'\n{title}: {json.dumps(figures)}\n  traffic: {json.dumps(traffic)}'
           + (f'\n  link: {json.dumps(link)}' if link else ''))
+    out = os.environ.get(FIGURES_VARIABLE)
+    if out:
+        with open(out, 'a', encoding='utf-8') as lines:
+            lines.write(json.dumps({'link': title, 'figures': figures, 'traffic': traffic,
+                                    'netem': link}) + '\n')
 
 
 @pytest.mark.timeout(150)
