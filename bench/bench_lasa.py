@@ -455,11 +455,25 @@ def few_demos_rows(results: dict[str, dict[int, dict[str, object]]],
                     target = f'< {min(means[BASELINE], means[best_peer]):.4f}'
             display = ours_label if name == AUTO else name
             rows.append(Row(FEW_GROUP, f'{label}: {display}', means[name], 'mm', target, note))
+        # The notes' comparisons as figures of their own, for the pages to quote.
+        ours = np.array([per_shape[s][AUTO] for s in shapes])
+        for other, called in ((BASELINE, 'the baseline'), (best_peer, 'the best peer')):
+            if other == BASELINE and abs(means[AUTO] / means[BASELINE] - 1.0) < 1e-3:
+                continue    # the shifted mean itself: nothing to count
+            theirs = np.array([per_shape[s][other] for s in shapes])
+            rows.append(Row(FEW_GROUP, f'{label}: {ours_label} x {called}',
+                            means[AUTO] / means[other], 'x', None, other))
+            rows.append(Row(FEW_GROUP, f'{label}: {ours_label} shapes below {called}',
+                            float(np.sum(ours < theirs)), f'of {len(shapes)} shapes', None,
+                            other + _wilcoxon(ours, theirs)))
         fitted = [per_shape[s][PAPER] for s in shapes if np.isfinite(per_shape[s][PAPER])]
         rows.append(Row(FEW_GROUP, f'{label}: {PAPER} refused', 100.0 * refused[PAPER] / subsets,
                         '% of subsets', None,
                         f'of {subsets}; mean error where it fits {np.mean(fitted):.3f} mm'
                         if fitted else f'of {subsets}: needs 3 (conditions + 1)'))
+        if fitted:
+            rows.append(Row(FEW_GROUP, f'{label}: {PAPER} where it fits', float(np.mean(fitted)),
+                            'mm'))
         inside = sum(int(results[s][k]['inside']) for s in shapes)  # type: ignore[call-overload]
         counted = sum(int(results[s][k]['counted'])  # type: ignore[call-overload]
                       for s in shapes)
