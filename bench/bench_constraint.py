@@ -79,6 +79,8 @@ def run() -> list[Row]:
         rows.append(Row('constraint', f'{label}: median Mahalanobis distance',
                         float(np.median(distances)), '-', None,
                         f'{warned} of {TOSSES} past the warning threshold'))
+        rows.append(Row('constraint', f'{label}: plans past the warning threshold',
+                        float(warned), f'of {TOSSES}'))
     return rows
 
 

@@ -183,6 +183,10 @@ def run() -> list[Row]:
                         + _note(max(c.stretch for c in cases),
                                 min((c.kept for c in sent), default=1.0),
                                 len(cases) - len(sent))))
+        rows.append(Row('replan', f'{label} with limits: cases re-timed',
+                        float(sum(c.stretch > 1.0 for c in cases)), f'of {len(cases)}'))
+        rows.append(Row('replan', f"{label} with limits: longest re-timing T'/T",
+                        max(c.stretch for c in cases), 'x'))
     return rows
 
 
