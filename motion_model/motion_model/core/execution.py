@@ -641,7 +641,7 @@ class TaskExecutor:
     def _row_at(self, plan: PhasePlan, t: float) -> int:
         """Return the row due at `t`: the nearest on the grid, never before one handed out."""
         k = int(np.searchsorted(plan.times, t + 0.5 / self.config.rate_hz, side='right')) - 1
-        return min(max(k, plan.sent, 0), plan.times.shape[0] - 1)
+        return min(max(k, plan.sent, 0), len(plan.times) - 1)
 
     def _follow_clock(self, t: float) -> None:
         """When the arm executes whole trajectories, count the row it executes at `t` as sent.

@@ -591,8 +591,10 @@ def _choose_strengths(y: FloatArray, q_mat: FloatArray, dirs: ConditionDirection
         scores[grid == 0.0] = np.inf
     # A constant output has no slopes at any strength, and one whose every strength is
     # infeasible (all scores infinite) has no choice: both keep 0 (infinity where the prior's
-    # variance counts, which 0 would make infinite) and stay out of the sums.
-    varies = (np.ptp(y, axis=0) > 0.0) & np.isfinite(scores).any(axis=0)
+    # variance counts, which 0 would make infinite) and stay out of the sums.  Constant as a
+    # condition is: an output that varies by rounding alone (a coefficient the law holds at
+    # zero, 1e-17 apart) would fit that rounding perfectly and pull its group's strength.
+    varies = ~_constant_columns(y) & np.isfinite(scores).any(axis=0)
     if scope == 'coefficient':
         labels = np.arange(k)
     elif groups is None:

@@ -432,8 +432,11 @@ def test_rank_deficient_conditions_fit_with_auto(degenerate):
         assert_array_equal(model.regression[2:, :, 1], 0.0)
         at = q.mean(axis=0)
         off = at + np.array([0.0, 0.2, 0.0, 0.0])
-        assert np.all(np.diag(model.predict(off).covariance)[4:]
-                      > np.diag(model.predict(at).covariance)[4:])
+        # (Where the demonstrations vary: one coefficient the law holds at zero has no band.)
+        varies = np.ptp(model.training.coefficients, axis=0).reshape(-1)[4:] > 1e-12
+        assert varies.sum() == 7
+        assert np.all(np.diag(model.predict(off).covariance)[4:][varies]
+                      > np.diag(model.predict(at).covariance)[4:][varies])
 
 
 @pytest.mark.parametrize('mutate, match', [

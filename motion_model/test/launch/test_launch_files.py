@@ -88,7 +88,9 @@ def _write_performance(path, cycles, lead_s=3.0):
 
 
 def test_record_demonstrations_launch_segments(ros_tools, domain_id, tmp_path):
-    _write_performance(tmp_path / 'hand.csv', cycles=3, lead_s=5.0)   # the launch test's CYCLES
+    # The performance plays once, from polhemus_sim's start: its lead must outlast the
+    # segmenter's start-up, which took 8 s at load 9.
+    _write_performance(tmp_path / 'hand.csv', cycles=3, lead_s=20.0)  # the launch test's CYCLES
     _launch_test('launch_record_demonstrations.py', domain_id, tmp_path, 180,
                  tracker_link=tmp_path / 'tracker', trajectory=tmp_path / 'hand.csv')
 

@@ -45,6 +45,10 @@ def _stream(node, duration, setpoint):
     """Publish `setpoint(t)` -> (position, velocity) at 200 Hz for `duration` [s]; return t0."""
     pose_pub = node.create_publisher(PoseStamped, 'setpoint', RELIABLE)
     velocity_pub = node.create_publisher(TwistStamped, 'setpoint_velocity', RELIABLE)
+    # New publishers reach the arm only once discovery has matched them, which on a loaded
+    # machine can take longer than a step's whole stream: what went before would be lost.
+    wait_for(node, lambda: pose_pub.get_subscription_count()
+             and velocity_pub.get_subscription_count(), 10.0, 'the arm to hear the setpoints')
     start = time.monotonic()
     t0 = stamp_to_seconds(node.get_clock().now().to_msg())
     while (t := time.monotonic() - start) < duration:
@@ -117,6 +121,10 @@ def test_stream_mode_the_arm_follows_a_setpoint_stream(domain_id, ros_node, tmp_
         step = np.array([0.40, 0.15])
         first = len(poses.messages)
         _stream(ros_node, 0.5, lambda t: (step, np.zeros(2)))
+        # The arm holds the last setpoint; on a loaded machine its last poses come late.
+        wait_for(ros_node, lambda: np.linalg.norm(
+            pose_to_array(poses.messages[-1])[[0, 2]] - step) < 1e-3, 5.0, 'the hand at the step',
+            [arm])
         pose_at, error_at = _by_stamp(poses), _by_stamp(errors)
         after = [key for key in (_key(m) for m in poses.messages[first:]) if key in error_at]
         samples = [(vector3_to_array(error_at[k])[[0, 2]], pose_to_array(pose_at[k])[[0, 2]])

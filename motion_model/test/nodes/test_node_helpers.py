@@ -72,9 +72,10 @@ def test_the_rows_that_feed_a_settings_object():
 def test_the_server_table_feeds_executor_config():
     table = server_parameters.PARAMETERS
     assert len({p.name for p in table}) == len(table)
-    fields = {f.name for f in dataclasses.fields(ExecutorConfig)}
+    # The server derives executes_trajectories from output_mode (not stream), which it owns.
+    fields = {f.name for f in dataclasses.fields(ExecutorConfig)} - {'executes_trajectories'}
     feeding_names = set(feeding(table, server_parameters.EXECUTOR))
-    assert feeding_names == fields        # every field has its parameter, and only those
+    assert feeding_names == fields        # every other field has its parameter, and only those
     defaults = {p.name: p.default for p in table}
     config = ExecutorConfig(**fed(table, server_parameters.EXECUTOR, defaults))
     assert config.rate_hz == 200.0 and config.handoff_lead_s == 0.05

@@ -48,9 +48,9 @@ def test_the_committed_bag_is_what_its_command_makes(tmp_path):
     again = bag.read_recording(regenerated)
     # Byte for byte only on a CPU like the one that made it: numpy's SIMD paths differ in the
     # last bit between CPUs (AVX-512 or not), and the simulated ball flights amplify that
-    # until, some 40 s in, an event lands on another sample.  So: the same recording settings,
-    # the same samples to a micrometre for its first 10 s, the same planted outliers' kinds,
-    # and the same length to a few samples per cycle.
+    # until, some 40 s in, an event lands on another sample (and a planted outlier on another
+    # cycle).  So: the same recording settings, the same samples to a micrometre and the same
+    # outliers planted in its first 10 s, and the same length to a few samples per cycle.
     stale = 'the bundled bag is stale: run ' + custom['command']
     assert {k: v for k, v in again.custom_data.items() if k != 'outliers'} == \
         {k: v for k, v in custom.items() if k != 'outliers'}, stale
@@ -60,10 +60,12 @@ def test_the_committed_bag_is_what_its_command_makes(tmp_path):
     assert np.array_equal(again.times[:first], recording.times[:first]), stale
     assert np.max(np.abs(again.positions[:first] - recording.positions[:first])) < 1e-6, stale
 
-    def kinds(data):
-        return sorted(k for o in json.loads(data['outliers']) for k in o['kinds'])
+    def planted_early(data):
+        # Later outliers land on other cycles once the flights have drifted apart.
+        return [o for o in json.loads(data['outliers']) if o['end_s'] < 10.0]
 
-    assert kinds(again.custom_data) == kinds(custom), stale
+    assert planted_early(custom), 'the bundled bag should plant outliers in its first 10 s'
+    assert planted_early(again.custom_data) == planted_early(custom), stale
     assert abs(len(again.times) - len(recording.times)) <= 0.02 * len(recording.times), stale
 
 
