@@ -363,3 +363,15 @@ def test_without_paths_cuts_each_absolute_path_to_its_last_part_and_nothing_else
         'log': 'at arm_sim.log: a traceback', 'n': 3,
         'lines': ['urdf=planar_arm.urdf', '20/20 catches, 3.5 m/s', 'a fraction 1/2', ''],
         'none': None}
+
+
+def test_the_cpu_is_named_with_its_family_model_and_avx512(tmp_path):
+    info = tmp_path / 'cpuinfo'
+    info.write_text('processor\t: 0\nvendor_id\t: AuthenticAMD\ncpu family\t: 25\n'
+                    'model\t\t: 17\nmodel name\t: AMD EPYC\nflags\t\t: fpu avx2 avx512f\n\n'
+                    'processor\t: 1\nmodel name\t: other\n')
+    assert records.cpu_model(str(info)) == 'AMD EPYC (family 25, model 17, AVX-512)'
+    info.write_text('model name\t: Intel(R) Xeon(R) CPU @ 2.00GHz\ncpu family\t: 6\n'
+                    'model\t\t: 85\nflags\t\t: fpu avx2\n')
+    assert records.cpu_model(str(info)) == 'Intel(R) Xeon(R) CPU @ 2.00GHz (family 6, model 85)'
+    assert records.cpu_model(str(tmp_path / 'missing'))    # the platform's name

@@ -56,16 +56,32 @@ class Quote(NamedTuple):
     line: int
 
 
-def cpu_model() -> str:
-    """Return the CPU's model name (``/proc/cpuinfo``; the platform's name elsewhere)."""
+def cpu_model(cpuinfo: str = '/proc/cpuinfo') -> str:
+    """Return the CPU's model name, family, model and AVX-512 (``/proc/cpuinfo``).
+
+    A virtual machine's name is often the maker's alone ("AMD EPYC"), yet the machines behind
+    it differ in speed and in numpy's SIMD paths (AVX-512 or not: its last bits), so the
+    family and model numbers and AVX-512 go beside it: ``AMD EPYC (family 25, model 17,
+    AVX-512)``.  Elsewhere: the platform's name.
+    """
+    fields: dict[str, str] = {}
     try:
-        with open('/proc/cpuinfo', encoding='utf-8') as info:
+        with open(cpuinfo, encoding='utf-8') as info:
             for line in info:
-                if line.startswith('model name'):
-                    return line.split(':', 1)[1].strip()
+                if not line.strip():
+                    break       # the first processor's block is enough
+                key, _, value = line.partition(':')
+                fields[key.strip()] = value.strip()
     except OSError:
         pass    # not Linux
-    return platform.processor() or platform.machine()
+    name = fields.get('model name')
+    if not name:
+        return platform.processor() or platform.machine()
+    labels = (('cpu family', 'family'), ('model', 'model'))
+    details = [f'{label} {fields[key]}' for key, label in labels if key in fields]
+    if 'avx512f' in fields.get('flags', '').split():
+        details.append('AVX-512')
+    return f'{name} ({", ".join(details)})' if details else name
 
 
 def machine() -> dict[str, Any]:
