@@ -31,6 +31,7 @@ import time
 from benchlib import paired, Row
 from motion_model.core.segmentation import estimate_recording, segment_recording, TaskSpec
 from motion_model.training import bag as bagio
+from motion_model.training.bag_chunks import split_messages
 from motion_model.training.pipeline import load_recordings, train_files
 from motion_model.training.train_task import train_task
 from rosbags.rosbag2 import Reader
@@ -63,8 +64,8 @@ def _rosbags_read(path, spec):
     try:
         poses = bagio._find_connections(path, reader.connections, spec.pose_topic,
                                         bagio.POSE_TYPE)
-        split = bagio._split(((c, raw) for c, _, raw in reader.messages(connections=poses)),
-                             {c.id for c in poses})
+        split = split_messages(((c, raw) for c, _, raw in reader.messages(connections=poses)),
+                               {c.id for c in poses})
         store, _ = bagio._store_for(poses)
         return bagio._decode_poses(store, split.poses, standard=False)
     finally:
