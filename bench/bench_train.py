@@ -133,7 +133,8 @@ def _case(name, path, task, output):
                     f'{len(vectorised)} segments)'))
     timing = paired(stages['read the bag'], lambda: _rosbags_read(path, spec), PAIRED_REPEAT,
                     warmup=1)
-    rows.append(Row('train', f'{name}: read the bag', n / timing.wall * 1e9, 'poses/s', None,
+    rows.append(Row('train', f'{name}: read the bag, poses/s', n / timing.wall * 1e9, 'poses/s',
+                    None,
                     f'{timing.reference / timing.wall:.1f} x rosbags message by message '
                     f'({n / timing.reference * 1e9:,.0f} poses/s, same run)'))
     return rows
