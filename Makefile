@@ -76,8 +76,11 @@ env: $(INSTALL)/.built
 # uv installs the pinned set (about 1.6 GB of wheels) in 10-20 s where pip takes two minutes.
 # It copies from its cache instead of hard-linking: fix_wheel_paths.py rewrites files in
 # place. --native-tls: the system's certificates, as pip uses them (a proxy's CA included).
+# --compile-bytecode: uv writes no .pyc, and where PYTHONDONTWRITEBYTECODE is set (as on these
+# machines) Python never does, so every process compiled matplotlib, scipy and rclpy again:
+# 2.2 s to import the trajectory_server where 0.9 s do with the bytecode.
 UV_VERSION := 0.13.8
-UV_INSTALL = $(VENV)/bin/uv pip install --quiet --native-tls --link-mode copy \
+UV_INSTALL = $(VENV)/bin/uv pip install --quiet --native-tls --link-mode copy --compile-bytecode \
 	--python $(VENV)/bin/python
 $(VENV)/.installed: $(REQUIREMENTS) scripts/fix_wheel_paths.py
 	@test -x $(VENV)/bin/python || $(PYTHON) -m venv $(VENV)
@@ -99,17 +102,23 @@ COLCON_BUILD = . $(VENV)/bin/activate && AMENT_PREFIX_PATH=$$VIRTUAL_ENV \
 	CMAKE_PREFIX_PATH=$$VIRTUAL_ENV colcon --log-base $(COLCON_LOG) build --build-base $(BUILD) \
 	--install-base $(INSTALL) --base-paths $(BASE_PATHS) --symlink-install \
 	--event-handlers console_cohesion-
+# The bytecode of what colcon built and of the project's sources, for the same reason (Python
+# checks it against each source's time stamp, so an edited file is never run stale).
+COMPILE_BYTECODE = $(VENV)/bin/python -m compileall -q -j 0
 # The vendored packages build once per tarball (about 2-7 min on 2 cores); an edit of the
 # project's own files then rebuilds only the project's two packages (seconds).
 VENDOR_BUILT := $(if $(VENDOR_TARBALLS),$(INSTALL)/.vendor-built)
 $(INSTALL)/.vendor-built: $(VENV)/.installed $(VENDOR_STAMPS)
 	$(COLCON_BUILD) --packages-skip motion_model motion_model_interfaces \
 		--cmake-args -DBUILD_TESTING=OFF
+	$(COMPILE_BYTECODE) $(BUILD) $(INSTALL)
 	@touch $@
 
 $(INSTALL)/.built: $(VENV)/.installed $(BUILD_INPUTS) $(VENDOR_BUILT)
 	$(COLCON_BUILD) --packages-select motion_model motion_model_interfaces \
 		--cmake-args -DBUILD_TESTING=OFF
+	$(COMPILE_BYTECODE) $(BUILD)/motion_model $(BUILD)/motion_model_interfaces \
+		$(INSTALL)/motion_model $(INSTALL)/motion_model_interfaces
 	@touch $@
 
 demo: env

@@ -328,30 +328,37 @@ def test_the_reaching_demo_writes_the_summary_its_output_says(tmp_path, domain_i
 def test_what_runs_beside_the_runs_starts_from_the_root_and_stops_with_all_it_started(
         tmp_path):
     import os
+    import sys
     import time
 
     from motion_model.testing.record_runs import _start_beside, _stop
 
-    # A shell that starts a grandchild in the background and loops: both must be gone after.
-    beside = _start_beside('sleep 300 & echo $! > child.pid; pwd > where.txt; '
+    # A shell that starts a grandchild in the background, and one in a session of its own (as
+    # a `make demo` beside starts its nodes), and loops: all three must be gone after.
+    session = (f'{sys.executable} -c "import os, time; os.setsid(); '
+               "open('session.pid', 'w').write(str(os.getpid())); time.sleep(300)\" &")
+    beside = _start_beside(f'sleep 300 & echo $! > child.pid; {session} pwd > where.txt; '
                            'while true; do sleep 0.05; done', tmp_path, tmp_path / 'out.txt')
+    files = [tmp_path / name for name in ('child.pid', 'session.pid', 'where.txt')]
     for _ in range(200):
-        if (tmp_path / 'child.pid').is_file() and (tmp_path / 'where.txt').is_file():
+        if all(path.is_file() and path.read_text() for path in files):
             break
         time.sleep(0.05)
-    child = int((tmp_path / 'child.pid').read_text())
-    assert (tmp_path / 'where.txt').read_text().strip() == str(tmp_path)
+    children = [int(path.read_text()) for path in files[:2]]
+    assert files[2].read_text().strip() == str(tmp_path)
     assert beside.poll() is None
+    assert os.getsid(children[1]) != os.getsid(beside.pid)
     _stop(beside)
     assert beside.poll() is not None
-    for _ in range(100):
-        try:
-            os.kill(child, 0)
-        except ProcessLookupError:
-            break
-        time.sleep(0.05)
-    else:
-        raise AssertionError(f'the background child {child} outlived _stop')
+    for child in children:
+        for _ in range(100):
+            try:
+                os.kill(child, 0)
+            except ProcessLookupError:
+                break
+            time.sleep(0.05)
+        else:
+            raise AssertionError(f'the background child {child} outlived _stop')
     _stop(None)         # nothing beside: nothing to stop
 
 

@@ -225,14 +225,50 @@ def _start_beside(command: str, root: pathlib.Path,
                                 stderr=subprocess.STDOUT, start_new_session=True)
 
 
+def _children() -> dict[int, list[int]]:
+    """Return each running process's children, from /proc."""
+    children: dict[int, list[int]] = {}
+    for entry in pathlib.Path('/proc').iterdir():
+        if not entry.name.isdigit():
+            continue
+        try:
+            parent = int((entry / 'stat').read_text().rsplit(')', 1)[1].split()[1])
+        except (OSError, IndexError, ValueError):
+            continue        # it ended meanwhile
+        children.setdefault(parent, []).append(int(entry.name))
+    return children
+
+
+def _signal(pid: int, sig: int) -> None:
+    try:
+        os.kill(pid, sig)
+    except ProcessLookupError:
+        pass
+
+
 def _stop(process: subprocess.Popen[bytes] | None) -> None:
-    """Stop ``process`` and everything it started (its process group), at once."""
+    """Stop ``process`` and every process it started, however deep, at once.
+
+    Not its process group alone: a ``make demo`` beside starts its nodes in sessions of their
+    own, and they outlived the group's SIGKILL (and went on competing with the next, quiet,
+    record). The tree is read from /proc while its parents live, each process stopped
+    (SIGSTOP) as it is found so that none starts a child or is orphaned unseen, until a pass
+    finds none new; then all of them get SIGKILL.
+    """
     if process is None:
         return
-    try:
-        os.killpg(process.pid, signal.SIGKILL)
-    except ProcessLookupError:
-        pass            # it ended, and took its group with it
+    found: list[int] = []
+    seen: set[int] = set()
+    fresh = [process.pid]
+    while fresh:
+        for pid in fresh:
+            _signal(pid, signal.SIGSTOP)
+        found += fresh
+        seen.update(fresh)
+        children = _children()
+        fresh = [child for pid in found for child in children.get(pid, ()) if child not in seen]
+    for pid in found:
+        _signal(pid, signal.SIGKILL)
     process.wait()
 
 
