@@ -77,8 +77,7 @@ def run() -> list[Row]:
                         '>= 0.95' if 'free duration' in label else None,
                         f'catch x {np.nanmin(x):.3f}..{np.nanmax(x):.3f} m'))
         rows.append(Row('constraint', f'{label}: median Mahalanobis distance',
-                        float(np.median(distances)), '-', None,
-                        f'{warned} of {TOSSES} past the warning threshold'))
+                        float(np.median(distances)), '-'))
         rows.append(Row('constraint', f'{label}: plans past the warning threshold',
                         float(warned), f'of {TOSSES}'))
     return rows

@@ -105,16 +105,20 @@ def _limited(p_old: np.ndarray, p_new: np.ndarray, duration: float, tau1: float,
     return Limited(ratio, stretch, kept, not result.feasible)
 
 
-def _note(longest: float, least: float, refused: int) -> str:
-    """Say how the limited replans were changed: re-timed, cut at the deadline, refused."""
+def _cut(least: float, refused: int) -> list[str]:
+    """Say which limited replans were cut at the deadline or refused."""
     parts = []
-    if longest > 1.0:
-        parts.append(f"rest re-timed up to T'/T = {longest:.2f}")
     if least < 1.0:
         parts.append(f'deadline: kept >= {100.0 * least:.0f} %')
     if refused:
         parts.append(f'{refused} refused (old plan goes on)')
-    return '; '.join(parts) or 'within the limits as replanned'
+    return parts
+
+
+def _note(longest: float, least: float, refused: int) -> str:
+    """Say how the limited replans were changed: re-timed, cut at the deadline, refused."""
+    retimed = [f"rest re-timed up to T'/T = {longest:.2f}"] if longest > 1.0 else []
+    return '; '.join(retimed + _cut(least, refused)) or 'within the limits as replanned'
 
 
 def measure() -> tuple[dict[tuple[str, str, float, float], float],
@@ -179,10 +183,9 @@ def run() -> list[Row]:
         worst = max(cases, key=lambda c: c.ratio)
         rows.append(Row('replan', f"{label} with limits (1.5x the plan's peaks): largest peak "
                         '/ limit sent, all cases', worst.ratio, 'x', '<= 1',
-                        f'{sum(c.stretch > 1.0 for c in cases)} of {len(cases)} re-timed; '
-                        + _note(max(c.stretch for c in cases),
-                                min((c.kept for c in sent), default=1.0),
-                                len(cases) - len(sent))))
+                        # The re-timings are the two rows below; the note says the rest.
+                        '; '.join(_cut(min((c.kept for c in sent), default=1.0),
+                                       len(cases) - len(sent)))))
         rows.append(Row('replan', f'{label} with limits: cases re-timed',
                         float(sum(c.stretch > 1.0 for c in cases)), f'of {len(cases)}'))
         rows.append(Row('replan', f"{label} with limits: longest re-timing T'/T",

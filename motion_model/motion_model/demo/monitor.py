@@ -17,7 +17,8 @@ from typing import Any, Callable, Dict, List, Tuple
 
 from geometry_msgs.msg import PointStamped, PoseStamped, Vector3Stamped
 from motion_model.demo.run_log import EventMark, PhaseMark, RunLog, series
-from motion_model.nodes._common import default_executor, stamped_xyz
+from motion_model.nodes._common import stamped_xyz
+from motion_model.nodes._spin import default_executor
 from motion_model_interfaces.action import ExecuteTask
 from motion_model_interfaces.msg import PhaseEvent, WorldEvent
 import numpy as np

@@ -24,9 +24,10 @@ from geometry_msgs.msg import PoseStamped, TwistStamped, Vector3Stamped
 from motion_model import robot
 from motion_model.core.rotations import matrix_to_quaternion, quaternion_to_matrix
 from motion_model.nodes._common import chosen, declare_parameters, fed, joint_trajectory_arrays
-from motion_model.nodes._common import Param, RELIABLE, run_node, stamp_to_seconds
+from motion_model.nodes._common import Param, RELIABLE, stamp_to_seconds
 from motion_model.nodes._common import STREAM_IN, twist_to_array
 from motion_model.nodes._robot_description import DESCRIPTION_PARAMETERS, RobotDescription
+from motion_model.nodes._spin import run_node
 from motion_model.robot.joint_space import base_transform
 from motion_model.sim.errors import ParameterError
 from motion_model.sim.serial_arm import SerialArm, SerialArmParams, StreamAcceleration

@@ -50,7 +50,8 @@ from motion_model.core.segmentation import CausalDifferentiator, TaskSpec
 from motion_model.nodes._common import declare_parameters, default_task_file, fed, feeding
 from motion_model.nodes._common import LATCHED
 from motion_model.nodes._common import Param, PHASE_QOS, point_msg, point_stamped, stamped_xyz
-from motion_model.nodes._common import RELIABLE, run_node, STREAM_IN
+from motion_model.nodes._common import RELIABLE, STREAM_IN
+from motion_model.nodes._spin import run_node
 from motion_model.sim.ball_observer import BallObserver
 from motion_model.sim.errors import SimError
 from motion_model.sim.world import (ball_state, BallState, CatchTarget, GRAVITY, JugglingWorld,

@@ -31,7 +31,8 @@ from geometry_msgs.msg import PoseStamped
 from motion_model.core.segmentation import (Boundary, END, PhaseStateMachine, SampleError,
                                             Segment, TaskSpec)
 from motion_model.nodes._common import declare_parameters, default_task_file, Param, PHASE_QOS
-from motion_model.nodes._common import pose_to_array, RELIABLE, run_node
+from motion_model.nodes._common import pose_to_array, RELIABLE
+from motion_model.nodes._spin import run_node
 from motion_model_interfaces.msg import PhaseEvent, Segment as SegmentMsg, WorldEvent
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy

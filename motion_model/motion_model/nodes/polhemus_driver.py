@@ -22,7 +22,8 @@ from typing import Any
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import PoseStamped
-from motion_model.nodes._common import declare_parameters, diagnostic_values, Param, run_node
+from motion_model.nodes._common import declare_parameters, diagnostic_values, Param
+from motion_model.nodes._spin import run_node
 from motion_model.tracker import (
     DeviceError, DeviceSettings, DeviceState, TrackerDevice, TrackerError, update_rate_hz)
 from motion_model.tracker.protocol import (

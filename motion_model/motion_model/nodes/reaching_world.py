@@ -22,8 +22,8 @@ from typing import Any, List
 
 from geometry_msgs.msg import PointStamped, PoseStamped
 from motion_model.nodes._common import (declare_parameters, LATCHED, Param, PHASE_QOS,
-                                        point_stamped, RELIABLE, run_node, stamped_xyz,
-                                        STREAM_IN)
+                                        point_stamped, RELIABLE, stamped_xyz, STREAM_IN)
+from motion_model.nodes._spin import run_node
 from motion_model.sim.reaching import ReachStyle
 from motion_model_interfaces.msg import PhaseEvent
 import numpy as np

@@ -25,23 +25,22 @@ from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PointStamped, PoseStamped, Vector3Stamped
 from motion_model import robot
 from motion_model.core.errors import ModelError
-from motion_model.core.execution import (ExecutionError, ExecutorConfig, FinishedNotice,
-                                         PhaseNotice, PlanNotice, RefusedNotice, TargetNotice,
-                                         TaskExecutor)
+from motion_model.core.execution import ExecutionError, ExecutorConfig, TaskExecutor
 from motion_model.core.segmentation import TaskSpec
 from motion_model.nodes._common import chosen, declare_parameters, default_task_file, fed
-from motion_model.nodes._common import point_to_array, RELIABLE, run_node, stamped_xyz
+from motion_model.nodes._common import point_to_array, RELIABLE, stamped_xyz
 from motion_model.nodes._common import STREAM_IN
 from motion_model.nodes._messages import Epoch, ServerMessages
 from motion_model.nodes._robot_description import RobotDescription
 from motion_model.nodes._server_diagnostics import ServerStats
+from motion_model.nodes._server_notices import NoticeHandler
 from motion_model.nodes._server_outputs import ArmOutputs, joint_space
 from motion_model.nodes._server_parameters import EXECUTOR, OUTPUT_MODE, PARAMETERS
 from motion_model.nodes._server_runs import Runs
 from motion_model.nodes._server_task import answer_generate, answer_load_model, ServerTask
+from motion_model.nodes._spin import run_node
 from motion_model_interfaces.msg import WorldEvent
 from motion_model_interfaces.srv import GenerateTrajectory, LoadModel
-import numpy as np
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -56,10 +55,6 @@ _FEEDBACK_PERIOD_S = 0.05
 # The joint states only seed the inverse kinematics of a run's first phase.
 _JOINT_STATES_IN = QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT,
                               history=HistoryPolicy.KEEP_LAST)
-
-
-def _rounded(position: np.ndarray | None) -> list[float] | None:
-    return None if position is None else np.round(position, 4).tolist()
 
 
 class TrajectoryServerNode(LifecycleNode):
@@ -109,6 +104,7 @@ class TrajectoryServerNode(LifecycleNode):
         self.create_service(LoadModel, '~/load_model', lambda request, response:
                             answer_load_model(self._task, self.get_logger(), request, response))
         self._runs = Runs(self, self, self._outputs)
+        self._notices = NoticeHandler(self.get_logger(), self._stats, self._outputs, self._runs)
         # The tick and the feedback run only while a run waits or runs (see set_ticking):
         # an idle server does nothing at 200 Hz.
         # Not `_timers`: rclpy's Node keeps its own timers under that name.
@@ -385,58 +381,7 @@ class TrajectoryServerNode(LifecycleNode):
 
     def handle_notices(self, executor: TaskExecutor) -> None:
         """Publish what the executor reported; resolve the goal whose run ended."""
-        notices = executor.drain()
-        for notice in notices:
-            if isinstance(notice, PlanNotice):
-                if notice.cause == 'refused':
-                    self._stats.limit_refusals += 1
-                    self.get_logger().warning(f'{notice.phase}: {notice.message}; the plan '
-                                              'before it goes on')
-                    continue
-                if notice.cause != 'start':
-                    self._stats.replans += 1
-                self._outputs.plan_changed()
-                if notice.message:
-                    self.get_logger().warning(f'{notice.phase}: {notice.message}')
-                if notice.far_outside:
-                    self.get_logger().warning(
-                        f'{notice.phase}: planned far outside the training range, where the '
-                        f'model extrapolates: {", ".join(notice.far_outside)}',
-                        throttle_duration_sec=2.0)
-                # Only the latest plan goes out: a start and a replan in one batch send one.
-                if notice is next(n for n in reversed(notices) if isinstance(n, PlanNotice)
-                                  and n.cause != 'refused'):
-                    self._outputs.plan(executor)
-            elif isinstance(notice, PhaseNotice):
-                self._outputs.phase(notice)
-            elif isinstance(notice, RefusedNotice):
-                self._stats.refused(notice)
-                self.get_logger().warning(
-                    f'cycle {notice.cycle + 1}: phase {notice.phase!r} refused: {notice.reason}; '
-                    f'holding at {_rounded(executor.hold)} m, the ball counts as lost, the next '
-                    'cycle starts from there')
-                self._runs.hold(executor)
-            elif isinstance(notice, TargetNotice):
-                self._stats.target(notice)
-                if notice.stale:
-                    self.get_logger().info(notice.reason)
-                else:
-                    self.get_logger().warning(f'{notice.reason}: refused, nothing planned '
-                                              'toward it', throttle_duration_sec=1.0)
-            elif isinstance(notice, FinishedNotice):
-                self._runs.finished(notice)
-                self._stats.finished(notice)
-                # One call site per severity: rclpy's logger refuses to change it at one site.
-                text = f'run {self._runs.serial} over: {notice.message} ({notice.replans} replans)'
-                if notice.safe_stop:
-                    self._runs.hold(executor)
-                    self.get_logger().error(f'{text}; holding at {_rounded(executor.hold)} m, '
-                                            'waiting for a new goal')
-                elif notice.success:
-                    self.get_logger().info(text)
-                else:
-                    self.get_logger().warning(text)
-        if notices:
+        if self._notices.handle(executor):
             self.set_ticking()
 
     def _on_path_timer(self) -> None:

@@ -41,25 +41,33 @@ def _by_stamp(collector):
     return {_key(m): m for m in collector.messages}
 
 
-def _stream(node, duration, setpoint):
-    """Publish `setpoint(t)` -> (position, velocity) at 200 Hz for `duration` [s]; return t0."""
-    pose_pub = node.create_publisher(PoseStamped, 'setpoint', RELIABLE)
-    velocity_pub = node.create_publisher(TwistStamped, 'setpoint_velocity', RELIABLE)
-    # New publishers reach the arm only once discovery has matched them, which on a loaded
-    # machine can take longer than a step's whole stream: what went before would be lost.
-    wait_for(node, lambda: pose_pub.get_subscription_count()
-             and velocity_pub.get_subscription_count(), 10.0, 'the arm to hear the setpoints')
-    start = time.monotonic()
-    t0 = stamp_to_seconds(node.get_clock().now().to_msg())
-    while (t := time.monotonic() - start) < duration:
-        position, velocity = setpoint(t)
-        stamp = node.get_clock().now().to_msg()
-        velocity_pub.publish(twist_stamped(stamp, 'world', velocity))
-        pose_pub.publish(pose_stamped(stamp, 'world', position))
-        end = time.monotonic() + 0.005
-        while time.monotonic() < end:
-            spin_once(node, max(0.0, end - time.monotonic()))
-    return t0
+class _Setpoints:
+    """The setpoint stream of one test: its two publishers, made once, matched once."""
+
+    def __init__(self, node):
+        self.node = node
+        self.pose_pub = node.create_publisher(PoseStamped, 'setpoint', RELIABLE)
+        self.velocity_pub = node.create_publisher(TwistStamped, 'setpoint_velocity', RELIABLE)
+        # New publishers reach the arm only once discovery has matched them, which on a loaded
+        # machine can take longer than a step's whole stream: what went before would be lost.
+        wait_for(node, lambda: self.pose_pub.get_subscription_count()
+                 and self.velocity_pub.get_subscription_count(), 10.0,
+                 'the arm to hear the setpoints')
+
+    def stream(self, duration, setpoint):
+        """Publish `setpoint(t)` -> (position, velocity) at 200 Hz for `duration` [s]; give t0."""
+        node = self.node
+        start = time.monotonic()
+        t0 = stamp_to_seconds(node.get_clock().now().to_msg())
+        while (t := time.monotonic() - start) < duration:
+            position, velocity = setpoint(t)
+            stamp = node.get_clock().now().to_msg()
+            self.velocity_pub.publish(twist_stamped(stamp, 'world', velocity))
+            self.pose_pub.publish(pose_stamped(stamp, 'world', position))
+            end = time.monotonic() + 0.005
+            while time.monotonic() < end:
+                spin_once(node, max(0.0, end - time.monotonic()))
+        return t0
 
 
 def test_stream_mode_the_arm_follows_a_setpoint_stream(domain_id, ros_node, tmp_path):
@@ -73,8 +81,9 @@ def test_stream_mode_the_arm_follows_a_setpoint_stream(domain_id, ros_node, tmp_
         np.testing.assert_allclose(pose_to_array(poses.messages[-1]), [HOME[0], 0, HOME[1]],
                                    atol=1e-6)
         assert errors.messages == []
+        setpoints = _Setpoints(ros_node)
         first = len(poses.messages)
-        t0 = _stream(ros_node, DURATION + 1.0, _min_jerk)
+        t0 = setpoints.stream(DURATION + 1.0, _min_jerk)
         wait_for(ros_node, lambda: errors.messages, 2.0, 'tracking_error', [arm])
 
         moving = [m for m in poses.messages[first:]
@@ -120,7 +129,7 @@ def test_stream_mode_the_arm_follows_a_setpoint_stream(domain_id, ros_node, tmp_
         # the error is the setpoint minus the hand, sign included.
         step = np.array([0.40, 0.15])
         first = len(poses.messages)
-        _stream(ros_node, 0.5, lambda t: (step, np.zeros(2)))
+        setpoints.stream(0.5, lambda t: (step, np.zeros(2)))
         # The arm holds the last setpoint; on a loaded machine its last poses come late.
         wait_for(ros_node, lambda: np.linalg.norm(
             pose_to_array(poses.messages[-1])[[0, 2]] - step) < 1e-3, 5.0, 'the hand at the step',
@@ -138,7 +147,7 @@ def test_stream_mode_the_arm_follows_a_setpoint_stream(domain_id, ros_node, tmp_
 
         # An unreachable setpoint is clamped into the reach, with a warning.
         far = np.array([2.0, 0.0])
-        _stream(ros_node, 0.6, lambda t: (far, np.zeros(2)))
+        setpoints.stream(0.6, lambda t: (far, np.zeros(2)))
         reach = np.linalg.norm(pose_to_array(poses.messages[-1]))
         assert 0.9 < reach < 0.95
         wait_for(ros_node, lambda: 'clamped' in arm.output(), 2.0, 'the clamp warning', [arm])

@@ -26,7 +26,7 @@ import rclpy
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 from std_msgs.msg import String
-from motion_model.nodes._common import run_node
+from motion_model.nodes._spin import run_node
 
 class Publisher(Node):
     def __init__(self):
@@ -103,7 +103,8 @@ import signal
 import sys
 from rclpy.node import Node
 from std_msgs.msg import String
-from motion_model.nodes._common import RELIABLE, run_node
+from motion_model.nodes._common import RELIABLE
+from motion_model.nodes._spin import run_node
 
 class LastWords(Node):
     # Idle once its subscriber is matched: nothing would wake the executor but the signal.
