@@ -382,3 +382,32 @@ def test_the_cpu_is_named_with_its_family_model_and_avx512(tmp_path):
                     'model\t\t: 85\nflags\t\t: fpu avx2\n')
     assert records.cpu_model(str(info)) == 'Intel(R) Xeon(R) CPU @ 2.00GHz (family 6, model 85)'
     assert records.cpu_model(str(tmp_path / 'missing'))    # the platform's name
+
+
+def test_a_ci_record_reads_each_distributions_time_counts_and_set_up_from_the_log():
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location('record_ci', REPO / 'scripts' / 'record_ci.py')
+    record_ci = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(record_ci)
+    log = ['=== ROS 2 Kilted', 'motion_model/test/core/test_x.py ....  [100%]',
+           '2057 passed, 5 warnings in 1065.12s (0:17:45)', '=== ROS 2 Kilted: 1341 s',
+           '=== ROS 2 Jazzy', '==== 2 failed, 194 passed in 300.5s (0:05:00) ====',
+           '=== both distributions: 1755 s']
+    parsed = record_ci.parse(log)
+    assert parsed['total_s'] == 1755
+    kilted, jazzy = parsed['distributions']
+    assert (kilted['name'], kilted['wall_s'], kilted['counts']) == ('Kilted', 1341,
+                                                                    {'passed': 2057})
+    assert (jazzy['name'], jazzy['wall_s'], jazzy['counts']) == ('Jazzy', 414,
+                                                                 {'failed': 2, 'passed': 194})
+    quoted = record_ci.figures(parsed, 1)
+    assert quoted['result'] == 'failed (exit 1)'
+    assert quoted['total'] == '29.2 min'
+    assert (quoted['kilted'], quoted['kilted-setup'], quoted['kilted-test-time']) == (
+        '22.4 min', '4.6 min', '17.8 min')
+    assert (quoted['jazzy-tests'], quoted['jazzy-failed']) == ('194', '2')
+    # A run cut off before its summary has no figures it did not print.
+    assert record_ci.figures(record_ci.parse(log[:3]), 2) == {
+        'result': 'failed (exit 2)', 'kilted-tests': '2057', 'kilted-test-time': '17.8 min',
+        'kilted-failed': '0'}

@@ -16,13 +16,13 @@ carries.
 
 from __future__ import annotations
 
-import importlib
 import math
-from typing import Any, TYPE_CHECKING
+from typing import Any
 
 from geometry_msgs.msg import PoseStamped, TwistStamped, Vector3Stamped
 from motion_model import robot
 from motion_model.core.rotations import matrix_to_quaternion, quaternion_to_matrix
+from motion_model.nodes._arm_action import TrajectoryGoals
 from motion_model.nodes._common import chosen, declare_parameters, fed, joint_trajectory_arrays
 from motion_model.nodes._common import Param, RELIABLE, stamp_to_seconds
 from motion_model.nodes._common import STREAM_IN, twist_to_array
@@ -33,20 +33,11 @@ from motion_model.sim.errors import ParameterError
 from motion_model.sim.serial_arm import SerialArm, SerialArmParams, StreamAcceleration
 import numpy as np
 from rcl_interfaces.msg import SetParametersResult
-from rclpy.action import ActionServer, CancelResponse, GoalResponse
-from rclpy.action.server import ServerGoalHandle
 from rclpy.node import Node
-from rclpy.task import Future
 from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory
 
-if TYPE_CHECKING:
-    from control_msgs.action import FollowJointTrajectory   # optional: imported where it is
-
 __all__ = ['ArmSimNode', 'main']
-
-# FollowJointTrajectory.Result.INVALID_GOAL (the action's own constant; control_msgs is optional).
-_INVALID_GOAL = -1
 
 _DEFAULTS = SerialArmParams()
 _ARM = 'SerialArmParams'
@@ -134,7 +125,7 @@ class ArmSimNode(Node):
         self._last_tick: float | None = None
         self._clamp_count = 0
         self._following = False      # a trajectory arrived: tracking_error is published
-        self._goal: _Goal | None = None
+        self._goals: TrajectoryGoals | None = None   # the action, in trajectory mode
         self._arm: SerialArm | None = None
         self._joint_pub = self.create_publisher(JointState, 'joint_states', RELIABLE)
         self._pose_pub = self.create_publisher(PoseStamped, 'ee_pose', RELIABLE)
@@ -169,7 +160,8 @@ class ArmSimNode(Node):
         else:
             self.create_subscription(JointTrajectory, 'joint_trajectory', self._on_trajectory,
                                      RELIABLE)
-            self._action_server = self._follow_joint_trajectory_server()
+            self._goals = TrajectoryGoals(self, arm.joint_names, self._set_trajectory,
+                                          lambda: self._follower.end_time)
         rate = float(self.get_parameter('rate_hz').value)
         self.create_timer(1.0 / rate, self._on_timer)
         self.get_logger().info(
@@ -229,19 +221,6 @@ class ArmSimNode(Node):
         return self._rotation @ point + self._translation
 
     # -- trajectory input -------------------------------------------------------------------
-    def _follow_joint_trajectory_server(self) -> ActionServer | None:
-        try:
-            action = importlib.import_module('control_msgs.action').FollowJointTrajectory
-        except ImportError as error:
-            self.get_logger().info(
-                f'no ~/follow_joint_trajectory action: control_msgs is not installed ({error});'
-                ' the joint_trajectory topic works without it')
-            return None
-        self._fjt = action
-        return ActionServer(self, action, '~/follow_joint_trajectory', self._execute_goal,
-                            goal_callback=self._on_goal,
-                            cancel_callback=lambda _: CancelResponse.ACCEPT)
-
     def _set_trajectory(self, msg: JointTrajectory) -> str | None:
         """Follow a trajectory message; return why it was refused (None: taken)."""
         arm = self._arm
@@ -269,8 +248,8 @@ class ArmSimNode(Node):
         except robot.RobotError as error:
             return str(error)
         self._following = True
-        if self._goal is not None:
-            self._goal.finish(False, 'replaced by a newer trajectory')
+        if self._goals is not None:
+            self._goals.replaced()
         return None
 
     def _on_trajectory(self, msg: JointTrajectory) -> None:
@@ -278,44 +257,6 @@ class ArmSimNode(Node):
         if refused is not None:
             self.get_logger().warning(f'joint_trajectory refused, keeping the trajectory the arm'
                                       f' had: {refused}')
-
-    def _on_goal(self, goal: FollowJointTrajectory.Goal) -> GoalResponse:
-        # The trajectory is checked on acceptance, as a JTC does: a bad one is rejected.
-        arm = self._arm
-        assert arm is not None
-        try:
-            names, times, positions, _, _ = joint_trajectory_arrays(goal.trajectory)
-            robot.validate_trajectory(arm.joint_names, names, times, positions)
-        except robot.RobotError as error:
-            self.get_logger().warning(f'follow_joint_trajectory goal rejected: {error}')
-            return GoalResponse.REJECT
-        return GoalResponse.ACCEPT
-
-    async def _execute_goal(self, handle: ServerGoalHandle) -> FollowJointTrajectory.Result:
-        result = self._fjt.Result()
-        refused = self._set_trajectory(handle.request.trajectory)
-        if refused is not None:
-            handle.abort()
-            result.error_code, result.error_string = _INVALID_GOAL, refused
-            return result
-        goal = _Goal(self._follower.end_time or 0.0)
-        self._goal = goal
-        try:
-            outcome = await goal.done
-            assert outcome is not None      # finish() resolves it, never a cancel
-            ok, message = outcome
-        finally:
-            if self._goal is goal:
-                self._goal = None
-        result.error_string = message
-        if handle.is_cancel_requested:
-            handle.canceled()
-        elif ok:
-            handle.succeed()
-        else:
-            result.error_code = _INVALID_GOAL
-            handle.abort()
-        return result
 
     def _arm_time(self) -> float:
         """Return the time of the arm's state [s] (the last tick's, or now before the first)."""
@@ -390,9 +331,8 @@ class ArmSimNode(Node):
                 self.get_logger().warning('the joint trajectory leaves the joint limits: '
                                           f'clamped ({arm.clamp_detail})',
                                           throttle_duration_sec=1.0)
-            goal = self._goal
-            if goal is not None and t >= goal.end_time:
-                goal.finish(True, '')
+            if self._goals is not None:
+                self._goals.tick(t)
         self._publish(arm, now)
 
     def _publish(self, arm: SerialArm, now: Any) -> None:
@@ -425,20 +365,6 @@ class ArmSimNode(Node):
             vector = error.vector
             vector.x, vector.y, vector.z = (self._rotation @ arm.tracking_error).tolist()
             self._error_pub.publish(error)
-
-
-class _Goal:
-    """A FollowJointTrajectory goal being executed: done when its end passes or it is replaced."""
-
-    def __init__(self, end_time: float) -> None:
-        """Wait for the trajectory's end at ``end_time`` [s]."""
-        self.end_time = end_time
-        self.done: Future = Future()
-
-    def finish(self, ok: bool, message: str) -> None:
-        """Resolve the goal (once): success, or why not."""
-        if not self.done.done():
-            self.done.set_result((ok, message))
 
 
 def main(args: list[str] | None = None) -> None:
