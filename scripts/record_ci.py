@@ -28,8 +28,9 @@ from typing import Any, Sequence
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 VENV_PYTHON = ROOT / '.venv' / 'bin' / 'python'
 
-#: A CI run measures the whole tree.
-MEASURES = ('.',)
+#: What a CI run's time depends on: the code, its tests, its set-up (not the pages).
+MEASURES = ('.ci', 'Makefile', 'pytest.ini', 'requirements.txt', 'requirements-jazzy.txt',
+            'scripts', 'motion_model', 'motion_model_interfaces')
 _STARTED = re.compile(r'^=== ROS 2 (\w+)$')
 _ENDED = re.compile(r'^=== ROS 2 (\w+): (\d+) s$')
 _TOTAL = re.compile(r'^=== both distributions: (\d+) s$')

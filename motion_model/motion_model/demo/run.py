@@ -456,6 +456,9 @@ def _run_processes(args: argparse.Namespace, overrides: Dict[str, Dict[str, Any]
                             f'{children[-1].log_path}')
         result_future = handle.get_result_async()
         run_started = time.monotonic()
+        # Each process's CPU during the run alone: not its start-up (imports, the URDF, the
+        # model, discovery), which would read as a share of the run.
+        children_cpu0 = {child.name: child.cpu_seconds() for child in children}
         monitor_cpu0 = cpu_seconds(os.getpid())
         monitor.recorder.last_mark = run_started
         printed = 0
@@ -469,7 +472,8 @@ def _run_processes(args: argparse.Namespace, overrides: Dict[str, Dict[str, Any]
                                 f'{phases[-1] if phases else "none"}); '
                                 f'see the logs in {log_dir}')
             printed = _print_cycles(monitor.recorder, args, phase_order, templates, printed)
-        cpu = {child.name: child.cpu_seconds() for child in children}
+        cpu = {child.name: _used(children_cpu0[child.name], child.cpu_seconds())
+               for child in children}
         demo_cpu = cpu_seconds(os.getpid())
         # This process during the run (the monitor's share of the loop), then in all (with the
         # training and the report before it).
@@ -492,6 +496,11 @@ def _run_processes(args: argparse.Namespace, overrides: Dict[str, Dict[str, Any]
         for child in children:
             child.stop()
     return log, result, run_time, cpu, printed
+
+
+def _used(before: float | None, after: float | None) -> float | None:
+    """Return the CPU seconds between two readings (None where /proc gave none)."""
+    return None if before is None or after is None else after - before
 
 
 def run_loop(args: argparse.Namespace, out: pathlib.Path, model_path: pathlib.Path,
