@@ -82,7 +82,8 @@ def _publisher(times_file: str) -> None:
     (``.npy``), so the bench counts what was sent in a subscriber's window.
     """
     from geometry_msgs.msg import PoseStamped, Vector3Stamped
-    from motion_model.nodes._common import RELIABLE, run_node
+    from motion_model.nodes._common import RELIABLE
+    from motion_model.nodes._spin import run_node
     import numpy as np
     from rclpy.node import Node
     from sensor_msgs.msg import JointState
@@ -141,7 +142,8 @@ def _subscriber(streams: list[str], timer: bool, settle_s: float, window_s: floa
     ends the node with SIGINT, as a launch would.
     """
     from geometry_msgs.msg import PoseStamped, Vector3Stamped
-    from motion_model.nodes._common import default_executor, run_node, STREAM_IN
+    from motion_model.nodes._common import STREAM_IN
+    from motion_model.nodes._spin import default_executor, run_node
     from motion_model.nodes.trajectory_server import _JOINT_STATES_IN
     from rclpy.node import Node
     from sensor_msgs.msg import JointState
