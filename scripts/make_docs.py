@@ -31,6 +31,7 @@ Usage::
 from __future__ import annotations
 
 import argparse
+import ast
 from dataclasses import asdict, dataclass, field
 import importlib
 import inspect
@@ -271,6 +272,20 @@ def _configure_lifecycle(node: Any, stack: Any) -> set[str]:
     return {p.topic_name for p in node.publishers} - before
 
 
+def _node_source(module: Any) -> str:
+    """Return a node module's source and that of the node modules it imports from.
+
+    What a node adds with an optional package may live in a helper module of its own (the
+    arm_sim's FollowJointTrajectory action is in ``nodes/_arm_action.py``).
+    """
+    source = inspect.getsource(module)
+    helpers = {node.module for node in ast.walk(ast.parse(source))
+               if isinstance(node, ast.ImportFrom) and node.module
+               and node.module.startswith('motion_model.nodes.')}
+    return '\n'.join([source, *(inspect.getsource(importlib.import_module(name))
+                                for name in sorted(helpers))])
+
+
 def introspect(executable: str, domain_id: int,
                overrides: dict[str, Any] | None = None) -> NodeInfo:
     """Build the node of ``motion_model.nodes.<executable>`` and read what it creates."""
@@ -309,8 +324,8 @@ def introspect(executable: str, domain_id: int,
         declared = {p.name for p in info.parameters}
         info.variants = [_variant(info, executable, domain_id, o, described)
                          for o in VARIANTS.get(executable, []) if set(o) <= declared]
-        info.optional = [name for name in OPTIONAL_PACKAGES
-                         if name in inspect.getsource(module)]
+        source = _node_source(module)
+        info.optional = [name for name in OPTIONAL_PACKAGES if name in source]
     return info
 
 
