@@ -105,16 +105,23 @@ COLCON_BUILD = . $(VENV)/bin/activate && AMENT_PREFIX_PATH=$$VIRTUAL_ENV \
 # The bytecode of what colcon built and of the project's sources, for the same reason (Python
 # checks it against each source's time stamp, so an edited file is never run stale).
 COMPILE_BYTECODE = $(VENV)/bin/python -m compileall -q -j 0
+# That bytecode is also left in the build folders' own directories (not the sources they link
+# to), where a package's data files are globbed: launch_testing's example_processes/* then
+# takes its __pycache__ for a file and the next build fails. It goes before each build.
+DROP_BUILD_BYTECODE = test ! -d $(BUILD) || find $(BUILD) -name __pycache__ -type d -prune \
+	-exec rm -rf {} +
 # The vendored packages build once per tarball (about 2-7 min on 2 cores); an edit of the
 # project's own files then rebuilds only the project's two packages (seconds).
 VENDOR_BUILT := $(if $(VENDOR_TARBALLS),$(INSTALL)/.vendor-built)
 $(INSTALL)/.vendor-built: $(VENV)/.installed $(VENDOR_STAMPS)
+	$(DROP_BUILD_BYTECODE)
 	$(COLCON_BUILD) --packages-skip motion_model motion_model_interfaces \
 		--cmake-args -DBUILD_TESTING=OFF
 	$(COMPILE_BYTECODE) $(BUILD) $(INSTALL)
 	@touch $@
 
 $(INSTALL)/.built: $(VENV)/.installed $(BUILD_INPUTS) $(VENDOR_BUILT)
+	$(DROP_BUILD_BYTECODE)
 	$(COLCON_BUILD) --packages-select motion_model motion_model_interfaces \
 		--cmake-args -DBUILD_TESTING=OFF
 	$(COMPILE_BYTECODE) $(BUILD)/motion_model $(BUILD)/motion_model_interfaces \
