@@ -28,7 +28,7 @@ import pytest
 
 __all__ = ['RosProcess', 'executable', 'ros_env', 'config_file', 'robot_parameters',
            'TopicCollector', 'spin_once', 'spin_for', 'wait_for', 'call_service', 'assert_held',
-           'signal_and_settle', 'domain_id', 'ros_node']
+           'signal_and_settle', 'STOP_ATTEMPTS', 'WAY_LEFT_M', 'domain_id', 'ros_node']
 
 
 def _unique_domain_id() -> int:
@@ -148,6 +148,13 @@ def call_service(node: Any, srv_type: Any, name: str, request: Any, timeout: flo
         node.destroy_client(client)
 
 
+# A stop that comes with less than this of its phase's way left cannot tell holding where the
+# arm was from going on to the phase's end [m] (assert_held's margin); a test whose stop came
+# so late runs again, up to STOP_ATTEMPTS times.
+WAY_LEFT_M = 0.03
+STOP_ATTEMPTS = 3
+
+
 def signal_and_settle(node: Any, proc: 'RosProcess', poses: 'TopicCollector') -> Any:
     """SIGINT `proc`, wait for it to exit, let the arm settle; return the poses after that."""
     import numpy as np
@@ -179,7 +186,7 @@ def assert_held(final: Any, hold: Any, phase_end: Any) -> None:
         str(robot.planar_arm_urdf()), robot.PLANAR_ARM_BASE_LINK, robot.PLANAR_ARM_TIP_LINK,
         list(hold.joint_names))
     held = kinematics.forward(hold.points[0].positions)
-    assert np.linalg.norm(np.asarray(phase_end) - held) > 0.03, (phase_end, held)
+    assert np.linalg.norm(np.asarray(phase_end) - held) > WAY_LEFT_M, (phase_end, held)
     assert np.linalg.norm(np.asarray(final) - held) < 0.01, (final, held, phase_end)
 
 

@@ -24,7 +24,8 @@ from geometry_msgs.msg import PoseStamped
 import numpy as np
 from numpy.testing import assert_allclose
 import pytest
-from ros_harness import assert_held, signal_and_settle, spin_for, TopicCollector, wait_for
+from ros_harness import (assert_held, signal_and_settle, spin_for, STOP_ATTEMPTS, TopicCollector,
+                         wait_for, WAY_LEFT_M)
 from trajectory_msgs.msg import JointTrajectory, MultiDOFJointTrajectory
 
 pytestmark = pytest.mark.timeout(180)
@@ -34,10 +35,6 @@ SILENCE_STOP_S = 0.5    # the YAML's pose_silence_stop_s
 # The server stops on its first tick after SILENCE_STOP_S; a loaded machine delays that tick,
 # by far less than this [s].
 LATEST_STOP_S = 3.0
-# A stop that comes with less than this of its phase's way left cannot tell holding where the
-# arm was from going on to the phase's end [m] (assert_held's margin).
-WAY_LEFT_M = 0.03
-ATTEMPTS = 3
 
 
 def _stamp(msg):
@@ -159,7 +156,7 @@ def test_a_server_stopped_in_the_middle_of_a_phase_leaves_the_arm_where_it_was(
     processes = [world, arm, server]
     late = []
     with world, arm:
-        for _ in range(ATTEMPTS):
+        for _ in range(STOP_ATTEMPTS):
             # At once: the arm has most of the phase's way still to go.  The return, the
             # longest phase (0.7-0.9 s; 'down' is 0.3-0.4 s).
             with server:
@@ -184,7 +181,8 @@ def test_a_server_stopped_in_the_middle_of_a_phase_leaves_the_arm_where_it_was(
             # this attempt shows neither; a server that only ever stops there fails below.
             late.append(round(float(way_left), 4))
             spin_for(ros_node, 0.5)
-        assert len(late) < ATTEMPTS, f'every stop came within {WAY_LEFT_M} m of its end: {late}'
+        assert len(late) < STOP_ATTEMPTS, \
+            f'every stop came within {WAY_LEFT_M} m of its end: {late}'
         assert len(last) > 10
         assert np.ptp(last, axis=0).max() < 1e-3, np.ptp(last, axis=0)
         assert_held(last[-1], hold, phase_end)
