@@ -144,7 +144,7 @@ def main(argv: list[str] | None = None) -> int:
                              'docs/benchmarks.md on a full run, none with -k)')
     parser.add_argument('--record', type=pathlib.Path,
                         help='the record to write (default: docs/results/bench.json on a full '
-                             'run, none with -k), e.g. docs/results/bench_executor.json')
+                             'run; with -k, none unless this names one)')
     parser.add_argument('--strict', action='store_true',
                         help='exit with status 1 when a target is missed')
     args = parser.parse_args(argv)

@@ -324,8 +324,7 @@ def _run_lockstep(args: argparse.Namespace, overrides: Dict[str, Dict[str, Any]]
         run_time = time.monotonic() - run_started
         simulated = loop.now - sim_started
         used = cpu_seconds(os.getpid())
-        cpu: Dict[str, Any] = {'lockstep loop': None if used is None or cpu0 is None
-                               else used - cpu0}
+        cpu: Dict[str, Any] = {'lockstep loop': _used(cpu0, used)}
         print(f'lockstep: {simulated:.1f} simulated s in {run_time:.1f} wall s '
               f'({simulated / run_time:.2f} simulated s per wall s)')
         return recorder.log(), wrapped.result, run_time, cpu, printed
@@ -401,8 +400,7 @@ def _run_reaching(args: argparse.Namespace, out: pathlib.Path,
     refused = int(getattr(result, 'phases_refused', 0))
     # The one process's CPU while the loop ran (the nodes' callbacks and the simulated
     # clock's steps), then in all, with the training before it; as _run_lockstep counts it.
-    cpu = {'lockstep loop': None if used is None or cpu0 is None else used - cpu0,
-           'demo': used}
+    cpu = {'lockstep loop': _used(cpu0, used), 'demo': used}
     load = os.getloadavg()[0]
     print(f'cpu time: lockstep loop {_seconds(cpu["lockstep loop"])}, demo '
           f'{_seconds(cpu["demo"])} (run {run_time:.1f} s on {os.cpu_count()} cores; load '
@@ -477,8 +475,7 @@ def _run_processes(args: argparse.Namespace, overrides: Dict[str, Dict[str, Any]
         demo_cpu = cpu_seconds(os.getpid())
         # This process during the run (the monitor's share of the loop), then in all (with the
         # training and the report before it).
-        cpu['monitor'] = (None if demo_cpu is None or monitor_cpu0 is None
-                          else demo_cpu - monitor_cpu0)
+        cpu['monitor'] = _used(monitor_cpu0, demo_cpu)
         cpu['demo'] = demo_cpu
         wrapped = result_future.result()
         if wrapped is None:
