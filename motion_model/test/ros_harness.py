@@ -28,7 +28,7 @@ import pytest
 
 __all__ = ['RosProcess', 'executable', 'ros_env', 'config_file', 'robot_parameters',
            'TopicCollector', 'spin_once', 'spin_for', 'wait_for', 'call_service', 'assert_held',
-           'signal_and_settle', 'STOP_ATTEMPTS', 'WAY_LEFT_M', 'domain_id', 'ros_node']
+           'signal_and_settle', 'stop_mid_phase', 'domain_id', 'ros_node']
 
 
 def _unique_domain_id() -> int:
@@ -150,9 +150,26 @@ def call_service(node: Any, srv_type: Any, name: str, request: Any, timeout: flo
 
 # A stop that comes with less than this of its phase's way left cannot tell holding where the
 # arm was from going on to the phase's end [m] (assert_held's margin); a test whose stop came
-# so late runs again, up to STOP_ATTEMPTS times.
+# so late runs again, up to STOP_ATTEMPTS times (stop_mid_phase).
 WAY_LEFT_M = 0.03
 STOP_ATTEMPTS = 3
+
+
+def stop_mid_phase(attempt: Callable[[], tuple[float, Any]]) -> Any:
+    """Make `attempt`, a stop in a phase, until one leaves way to go; return what it returned.
+
+    `attempt()` returns the way the arm still had to its phase's end where the stop held it [m],
+    and what the test checks then.  A loaded machine can deliver the stop at the phase's very
+    end (within WAY_LEFT_M), where holding and going on are alike: that attempt shows neither
+    and is made again, up to STOP_ATTEMPTS times; a server that only ever stops there fails.
+    """
+    late = []
+    for _ in range(STOP_ATTEMPTS):
+        way_left, result = attempt()
+        if way_left > WAY_LEFT_M:
+            return result
+        late.append(round(float(way_left), 4))
+    pytest.fail(f'every stop came within {WAY_LEFT_M} m of its end: {late}')
 
 
 def signal_and_settle(node: Any, proc: 'RosProcess', poses: 'TopicCollector') -> Any:

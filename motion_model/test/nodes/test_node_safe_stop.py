@@ -24,8 +24,8 @@ from geometry_msgs.msg import PoseStamped
 import numpy as np
 from numpy.testing import assert_allclose
 import pytest
-from ros_harness import (assert_held, signal_and_settle, spin_for, STOP_ATTEMPTS, TopicCollector,
-                         wait_for, WAY_LEFT_M)
+from ros_harness import (assert_held, signal_and_settle, spin_for, stop_mid_phase, TopicCollector,
+                         wait_for)
 from trajectory_msgs.msg import JointTrajectory, MultiDOFJointTrajectory
 
 pytestmark = pytest.mark.timeout(180)
@@ -154,35 +154,31 @@ def test_a_server_stopped_in_the_middle_of_a_phase_leaves_the_arm_where_it_was(
     client = ActionClient(ros_node, ExecuteTask, '/trajectory_server/execute_task')
     world, arm, server = juggling_loop
     processes = [world, arm, server]
-    late = []
+
+    def attempt():
+        # At once: the arm has most of the phase's way still to go.  The return, the longest
+        # phase (0.7-0.9 s; 'down' is 0.3-0.4 s).
+        with server:
+            _into_a_phase(ros_node, client, poses, phases, processes, 2, phase='return')
+            # The arm settles, then stays.
+            last = signal_and_settle(ros_node, server, poses)
+        assert server.proc.returncode == 0 and 'Traceback' not in server.output(), \
+            server.output()[-3000:]
+        hold, plan = joints.messages[-1], joints.messages[-2]
+        assert len(hold.points) == 1 and len(plan.points) > 1, \
+            [len(m.points) for m in joints.messages]
+        assert len(plans.messages[-1].points) == 1
+        phase_end = _translation(plans.messages[-2].points[-1])
+        # Whichever phase the stop came in (a loaded machine can deliver the signal after the
+        # return), the hold is where the plan sent had the joints at the hold's stamp.
+        planned = _planned_at(plan, _stamp(hold))
+        assert_allclose(hold.points[0].positions, planned, atol=0.02)
+        way_left = np.linalg.norm(phase_end - _hand_at(planned, hold.joint_names))
+        spin_for(ros_node, 0.5)
+        return way_left, (last, hold, phase_end)
+
     with world, arm:
-        for _ in range(STOP_ATTEMPTS):
-            # At once: the arm has most of the phase's way still to go.  The return, the
-            # longest phase (0.7-0.9 s; 'down' is 0.3-0.4 s).
-            with server:
-                _into_a_phase(ros_node, client, poses, phases, processes, 2, phase='return')
-                # The arm settles, then stays.
-                last = signal_and_settle(ros_node, server, poses)
-            assert server.proc.returncode == 0 and 'Traceback' not in server.output(), \
-                server.output()[-3000:]
-            hold, plan = joints.messages[-1], joints.messages[-2]
-            assert len(hold.points) == 1 and len(plan.points) > 1, \
-                [len(m.points) for m in joints.messages]
-            assert len(plans.messages[-1].points) == 1
-            phase_end = _translation(plans.messages[-2].points[-1])
-            # Whichever phase the stop came in (a loaded machine can deliver the signal after
-            # the return), the hold is where the plan sent had the joints at the hold's stamp.
-            planned = _planned_at(plan, _stamp(hold))
-            assert_allclose(hold.points[0].positions, planned, atol=0.02)
-            way_left = np.linalg.norm(phase_end - _hand_at(planned, hold.joint_names))
-            if way_left > WAY_LEFT_M:
-                break
-            # The stop came at the phase's very end, where holding and going on are alike:
-            # this attempt shows neither; a server that only ever stops there fails below.
-            late.append(round(float(way_left), 4))
-            spin_for(ros_node, 0.5)
-        assert len(late) < STOP_ATTEMPTS, \
-            f'every stop came within {WAY_LEFT_M} m of its end: {late}'
+        last, hold, phase_end = stop_mid_phase(attempt)
         assert len(last) > 10
         assert np.ptp(last, axis=0).max() < 1e-3, np.ptp(last, axis=0)
         assert_held(last[-1], hold, phase_end)

@@ -21,7 +21,7 @@ from rcl_interfaces.srv import SetParameters
 from rclpy.action import ActionClient
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from ros_harness import (assert_held, call_service, config_file, RosProcess, signal_and_settle,
-                         STOP_ATTEMPTS, WAY_LEFT_M)
+                         stop_mid_phase)
 from ros_harness import robot_parameters, spin_for
 from ros_harness import TopicCollector, wait_for
 from server_fixtures import load_spec, synthetic_model
@@ -863,39 +863,34 @@ def test_a_signal_replaces_the_controllers_goal_with_the_hold(domain_id, ros_nod
     poses = TopicCollector(ros_node, PoseStamped, 'ee_pose')
     hands = TopicCollector(ros_node, MultiDOFJointTrajectory, 'cartesian_trajectory')
     joints = TopicCollector(ros_node, JointTrajectory, 'joint_trajectory')
-    late = []
+
+    def attempt():
+        plans = len(hands.messages)
+        # It waits for the arm's action server: the hold goal needs it as much as the plan.
+        with server(domain_id, tmp_path, model_file=model_file, start_wait_s=10.0,
+                    follow_joint_trajectory_action=action) as proc:
+            client = _discovered(ros_node, proc, publishers=('joint_trajectory', 'phase'),
+                                 subscribers=())
+            # The toss starts slowly and speeds up: the arm has most of its way still to go.
+            _run_phase(ros_node, proc, client, 'toss')
+            wait_for(ros_node, lambda: len(hands.messages) > plans, 10.0, 'the plan',
+                     [proc, arm])
+            # The arm settles where the hold goal put it, then stays (the topic does not reach
+            # it).
+            last = signal_and_settle(ros_node, proc, poses)
+        output = proc.output()
+        assert proc.proc.returncode == 0 and 'Traceback' not in output, output[-3000:]
+        assert 'exiting before' not in output, output[-3000:]
+        plan, hold = hands.messages[-2:]
+        assert len(plan.points) > 1 and len(hold.points) == 1
+        plan_end = _hand(plan)[1][-1]
+        return float(np.linalg.norm(plan_end - _hand(hold)[1][0])), (last, plan_end)
+
     with arm:
-        # The arm publishes only to readers it has matched, and the settle below reads it: on a
+        # The arm publishes only to readers it has matched, and the settle reads it: on a
         # loaded machine the test's reader matched the arm seconds after the server's did.
         wait_for(ros_node, lambda: poses.messages, 15.0, "the arm's ee_pose", [arm])
-        for _ in range(STOP_ATTEMPTS):
-            plans = len(hands.messages)
-            # It waits for the arm's action server: the hold goal needs it as much as the plan.
-            with server(domain_id, tmp_path, model_file=model_file, start_wait_s=10.0,
-                        follow_joint_trajectory_action=action) as proc:
-                client = _discovered(ros_node, proc, publishers=('joint_trajectory', 'phase'),
-                                     subscribers=('ee_pose',))
-                # The toss starts slowly and speeds up: the arm has most of its way still to go.
-                _run_phase(ros_node, proc, client, 'toss')
-                wait_for(ros_node, lambda: len(hands.messages) > plans, 10.0, 'the plan',
-                         [proc, arm])
-                # The arm settles where the hold goal put it, then stays (the topic does not
-                # reach it).
-                last = signal_and_settle(ros_node, proc, poses)
-            output = proc.output()
-            assert proc.proc.returncode == 0 and 'Traceback' not in output, output[-3000:]
-            assert 'exiting before' not in output, output[-3000:]
-            plan, hold = hands.messages[-2:]
-            assert len(plan.points) > 1 and len(hold.points) == 1
-            plan_end = _hand(plan)[1][-1]
-            way_left = float(np.linalg.norm(plan_end - _hand(hold)[1][0]))
-            if way_left > WAY_LEFT_M:
-                break
-            # A loaded machine delivered the signal at the toss's very end, where holding and
-            # going on are alike: this attempt shows neither; a server that only ever holds
-            # there fails below.
-            late.append(round(way_left, 4))
-    assert len(late) < STOP_ATTEMPTS, f'every stop came within {WAY_LEFT_M} m of its end: {late}'
+        last, plan_end = stop_mid_phase(attempt)
     assert len(last) > 10, (f'{len(last)} ee_pose in the 0.5 s after the stop; arm_sim: '
                             + arm.output()[-3000:])
     assert np.ptp(last, axis=0).max() < 1e-3, np.ptp(last, axis=0)
