@@ -140,6 +140,8 @@ BACKGROUND = {
     'ros2 run motion_model polhemus_driver': 'configured liberty',
 }
 SERVER_RUN = 'ros2 run motion_model trajectory_server'
+# How long a command's check may keep failing while the daemon discovers the nodes [s].
+DISCOVERY_S = 30.0
 
 
 def _find(table, command):
@@ -173,10 +175,13 @@ def test_readme_commands_against_running_nodes(ros_tools, bundled_model, domain_
         failures = []
         for key, check in CHECKS.items():
             command = next(c for c in commands if _key(c).startswith(key))
-            for attempt in range(3):    # the daemon's first answers may miss a node
+            # The daemon's first answers may miss a node it has not discovered yet (on a loaded
+            # host, for longer than three tries a second apart: CI once saw that).
+            deadline = time.monotonic() + DISCOVERY_S
+            while True:
                 code, output = _run(command, tmp_path, domain_id)
                 problem = f'exit code {code}' if code else check(output)
-                if problem is None:
+                if problem is None or time.monotonic() > deadline:
                     break
                 time.sleep(1.0)
             if problem:

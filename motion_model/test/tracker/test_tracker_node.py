@@ -21,12 +21,17 @@ import numpy as np
 import pytest
 from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
 from rcl_interfaces.srv import SetParameters
-from rclpy.qos import qos_profile_sensor_data
+from rclpy.qos import QoSProfile, ReliabilityPolicy
 from ros_harness import (
     call_service, config_file, executable, RosProcess, spin_for, TopicCollector, wait_for)
 
 DRIVER = {'watchdog_timeout_s': 0.3, 'reinit_wait_s': 0.6, 'baud_rate': 921600,
           'diagnostics_period_s': 0.25}
+# Matches the driver's best-effort (sensor-data) publisher, but keeps 1000 messages rather than
+# 5: on a loaded host this test's executor may not take each pose within 5 device periods, and a
+# pose lost in the test's own reader would count against the driver.
+SENSOR_QOS = QoSProfile(depth=1000, reliability=ReliabilityPolicy.BEST_EFFORT)
+PERIOD_S = 1.0 / 240.0      # the LIBERTY's rate
 
 
 class Sim:
@@ -121,7 +126,7 @@ def test_lifecycle_services_poses_and_rate(domain_id, ros_node, tmp_path):
     with Sim(domain_id, tmp_path) as sim, RosProcess(
             'polhemus_driver', domain_id, tmp_path, params_file=config_file(
                 'polhemus_driver.yaml'), params={'port': str(sim.link), **DRIVER}) as driver:
-        poses = TopicCollector(ros_node, PoseStamped, 'tracker/pose_1', qos_profile_sensor_data)
+        poses = TopicCollector(ros_node, PoseStamped, 'tracker/pose_1', SENSOR_QOS)
         diag = TopicCollector(ros_node, DiagnosticArray, '/diagnostics')
         assert lifecycle_state(ros_node) == 'unconfigured'
         assert change_state(ros_node, Transition.TRANSITION_CONFIGURE)
@@ -141,9 +146,11 @@ def test_lifecycle_services_poses_and_rate(domain_id, ros_node, tmp_path):
         assert all(m.header.frame_id == 'tracker' for m in poses.messages)
         stamps = np.array([stamp_s(m) for m in poses.messages])
         assert np.all(np.diff(stamps) > 0)
-        # The device's 240 Hz, from the stamps (device time): allow for a few lost messages.
-        rate = (len(stamps) - 1) / (stamps[-1] - stamps[0])
-        assert 240 * 0.9 < rate <= 240 * 1.01
+        # The device's 240 Hz, from the stamps (device time), allowing for a few poses lost.
+        span_s = stamps[-1] - stamps[0]
+        rate = (len(stamps) - 1) / span_s
+        lost = round(span_s / PERIOD_S) - (len(stamps) - 1)
+        assert 240 * 0.95 < rate <= 240 * 1.01, f'{rate:.1f} Hz: {lost} poses lost'
         assert float(diagnostics(diag, 'polhemus_driver: station 1')['rate_hz']) > 100
 
         assert change_state(ros_node, Transition.TRANSITION_DEACTIVATE)
@@ -164,7 +171,7 @@ def test_every_fault_is_survived_and_reported(domain_id, ros_node, tmp_path):
     with Sim(domain_id, tmp_path, stations='1') as sim, RosProcess(
             'polhemus_driver', domain_id, tmp_path,
             params={'port': str(sim.link), 'autostart': True, **DRIVER}) as driver:
-        poses = TopicCollector(ros_node, PoseStamped, 'tracker/pose_1', qos_profile_sensor_data)
+        poses = TopicCollector(ros_node, PoseStamped, 'tracker/pose_1', SENSOR_QOS)
         diag = TopicCollector(ros_node, DiagnosticArray, '/diagnostics')
         device, station = 'polhemus_driver: device', 'polhemus_driver: station 1'
         wait_for(ros_node, lambda: len(poses.messages) > 50 and diagnostics(diag, station),
@@ -206,8 +213,8 @@ def test_new_device_path_through_the_port_parameter_fastrak_ascii(domain_id, ros
                 'port': str(sim.link), 'autostart': True, 'model': 'fastrak',
                 'stations': [1, 2], 'output_format': 'ascii', 'units': 'centimeters',
                 'frame_id': 'transmitter', **DRIVER}) as driver:
-        poses = TopicCollector(ros_node, PoseStamped, 'tracker/pose_1', qos_profile_sensor_data)
-        other = TopicCollector(ros_node, PoseStamped, 'tracker/pose_2', qos_profile_sensor_data)
+        poses = TopicCollector(ros_node, PoseStamped, 'tracker/pose_1', SENSOR_QOS)
+        other = TopicCollector(ros_node, PoseStamped, 'tracker/pose_2', SENSOR_QOS)
         wait_for(ros_node, lambda: len(poses.messages) > 30 and len(other.messages) > 30, 15.0,
                  'FASTRAK poses of both stations', [driver, sim.process])
         # ASCII: 0.01 cm and 0.01 deg resolution.
@@ -238,7 +245,7 @@ def test_autostart_waits_for_a_device_that_appears_later(domain_id, ros_node, tm
     link = tmp_path / 'tracker'
     with RosProcess('polhemus_driver', domain_id, tmp_path,
                     params={'port': str(link), 'autostart': True, **DRIVER}) as driver:
-        poses = TopicCollector(ros_node, PoseStamped, 'tracker/pose_1', qos_profile_sensor_data)
+        poses = TopicCollector(ros_node, PoseStamped, 'tracker/pose_1', SENSOR_QOS)
         diag = TopicCollector(ros_node, DiagnosticArray, '/diagnostics')
         wait_for(ros_node, lambda: 'configure failed' in diagnostics(
             diag, 'polhemus_driver: device').get('message', ''), 10.0,
