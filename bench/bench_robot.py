@@ -2,9 +2,11 @@
 
 Real arms: the trajectory server's whole check of a 0.5 s phase at 200 Hz (101 rows) on the
 Franka Panda and the UR5 from their URDFs, the hand's orientation held: the second-order
-differential inverse kinematics of every row, the joint limits (position, velocity, effort),
-the controller's spline between the 50 Hz points at 1 kHz, and the re-timing's verdict
-(``JointSpace.check``). Beside it, call for call, pink's differential IK (a QP per sample with
+differential inverse kinematics at the 50 Hz points, the joint limits (position, velocity,
+effort) at every row of the controller's spline through them and on that spline at 1 kHz, the
+hand on it half way between the points, and the re-timing's verdict (``JointSpace.check``);
+and as a ratio to it, the same check solving the joints at every row, as the server did
+before. Beside it, call for call, pink's differential IK (a QP per sample with
 the daqp solver, the same frame and posture tasks; velocity-level only: no accelerations for
 the controller's quintics, and its frame task tracks with a gain instead of exactly), when
 pin-pink is installed (``make bench`` installs it).
@@ -21,12 +23,14 @@ milliseconds is preempted more often than a short reference on a loaded machine,
 wall times would grow with the load.
 """
 
+from typing import Callable
+
 from benchlib import paired, Row
 from motion_model.core.execution_types import PlanView
 from motion_model.robot import (check_limits, JointTrajectoryFollower, Kinematics,
                                 planar_arm_urdf, to_joint_trajectory)
 from motion_model.robot.descriptions import example_robot_data
-from motion_model.robot.joint_space import JointSpace
+from motion_model.robot.joint_space import JointSpace, JointSpaceSettings
 from motion_model.sim.arm import forward_kinematics, inverse_kinematics
 import numpy as np
 
@@ -68,15 +72,9 @@ def real_arm_rows() -> list[Row]:
         v, a = 0.25 * v, 0.25 * a
         plan = PlanView('reach', t, x, v, t / PHASE_S, 0, PHASE_S, np.zeros((8, 3)),
                         np.zeros(4), a, 0, False)
-        joints = JointSpace(kinematics)
-        joints.set_seed(list(joints.joint_names), start)
-
-        def check() -> None:
-            joints.start_run()
-            verdict = joints.check(plan)
-            if not verdict.ok:
-                raise RuntimeError(f'{name}: the benchmark plan was refused: {verdict.reason}')
-
+        # The server's (joints solved at the 50 Hz points) and one solving every 200 Hz row.
+        check, every_row = (_checker(name, kinematics, start, plan, rate)
+                            for rate in (JointSpaceSettings().rate_hz, RATE_HZ))
         reference = _pink_reference(path, base, tip, start, x)
         timing = paired(check, reference or (lambda: None), repeat=21, warmup=2)
         note = (timing.cpu_note('pink, a QP per sample') if reference is not None
@@ -84,7 +82,26 @@ def real_arm_rows() -> list[Row]:
         rows.append(Row('robot', f"{name}: the server's check of a {PHASE_S:g} s phase at "
                         f'{RATE_HZ:g} Hz, orientation held (IK, limits, spline, re-timing)',
                         timing.wall * 1e-6, 'ms', '<= 20', note))
+        both = paired(every_row, check, repeat=21, warmup=2)
+        rows.append(Row('robot', f'{name}: the same check solving the joints at every '
+                        f'{RATE_HZ:g} Hz row, not at the points', both.cpu / both.reference_cpu,
+                        'x', None, f"CPU time {both.cpu * 1e-6:.3g} ms against the server's "
+                        f'{both.reference_cpu * 1e-6:.3g} ms, alternately (same run)'))
     return rows
+
+
+def _checker(name: str, kinematics: Kinematics, start: np.ndarray, plan: PlanView,
+             rate_hz: float) -> Callable[[], None]:
+    """Return a call of JointSpace.check on `plan`, its trajectory points at `rate_hz`."""
+    joints = JointSpace(kinematics, JointSpaceSettings(rate_hz=rate_hz))
+    joints.set_seed(list(joints.joint_names), start)
+
+    def check() -> None:
+        joints.start_run()
+        verdict = joints.check(plan)
+        if not verdict.ok:
+            raise RuntimeError(f'{name}: the benchmark plan was refused: {verdict.reason}')
+    return check
 
 
 def _pink_reference(path: str, base: str, tip: str, start: np.ndarray, x: np.ndarray):

@@ -63,7 +63,7 @@ def joint_space(node: LifecycleNode, description: RobotDescription,
     node.get_logger().info(
         f"joint space from {description.source}: {', '.join(joints.joint_names)} "
         f'({kinematics.base_link} -> {kinematics.tip_link}), orientation '
-        f'{joints.orientation_mode}, every row checked and the spline at '
+        f'{joints.orientation_mode}, solved at the points sent, every row and the spline at '
         f'{settings.controller_rate_hz:g} Hz')
     return joints
 

@@ -19,7 +19,8 @@ from motion_model.robot.differential_ik import Orientation, Redundancy, to_joint
 from motion_model.robot.errors import (ChainError, LimitError, ParameterError, RobotError,
                                        TrajectoryError, UnreachableError, URDFError)
 from motion_model.robot.interpolation import (JointState, JointTrajectory,
-                                              JointTrajectoryFollower, spline_samples,
+                                              JointTrajectoryFollower, spline_at,
+                                              spline_samples,
                                               validate_trajectory)
 from motion_model.robot.joint_plan import (check_limits, joint_torques, JointPlan,
                                            require_within, retime, Violation)
@@ -33,7 +34,7 @@ __all__ = ['RobotError', 'ParameterError', 'URDFError', 'ChainError', 'Unreachab
            'check_limits', 'require_within', 'retime', 'JointSpace', 'JointSpaceSettings',
            'CheckedPlan', 'ORIENTATION_MODES', 'trajectory_rows',
            'JointState', 'JointTrajectory', 'JointTrajectoryFollower', 'validate_trajectory',
-           'spline_samples',
+           'spline_at', 'spline_samples',
            'planar_arm_urdf', 'PLANAR_ARM_BASE_LINK', 'PLANAR_ARM_TIP_LINK']
 
 #: Base and tip links of the simulated arm's URDF.

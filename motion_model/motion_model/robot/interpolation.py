@@ -21,7 +21,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 __all__ = ['JointState', 'JointTrajectory', 'JointTrajectoryFollower', 'validate_trajectory',
-           'spline_samples']
+           'spline_at', 'spline_samples']
 
 FloatArray = NDArray[np.float64]
 
@@ -257,27 +257,56 @@ def spline_samples(times: ArrayLike, positions: ArrayLike, velocities: ArrayLike
         Positions, velocities and accelerations of the spline there.
 
     """
+    if not (math.isfinite(rate_hz) and rate_hz > 0.0):
+        raise TrajectoryError(f'spline_samples: rate_hz {rate_hz}: expected > 0 [Hz]')
+    t = np.asarray(times, dtype=float)
+    if t.ndim != 1 or t.shape[0] < 2:
+        raise TrajectoryError(f'spline_samples: expected k >= 2 times, got {t.shape}')
+    grid = t[0] + np.arange(int(math.floor((t[-1] - t[0]) * rate_hz + 1e-9)) + 1) / rate_hz
+    samples = np.union1d(grid, t)
+    return (samples, *spline_at(times, positions, velocities, accelerations, samples))
+
+
+def spline_at(times: ArrayLike, positions: ArrayLike, velocities: ArrayLike,
+              accelerations: ArrayLike, samples: ArrayLike
+              ) -> Tuple[FloatArray, FloatArray, FloatArray]:
+    """
+    Evaluate the quintic spline a controller plays between the points at the times `samples`.
+
+    Parameters
+    ----------
+    times : array_like, shape (k,)
+        The points' times [s], increasing, k >= 2.
+    positions, velocities, accelerations : array_like, shape (k, n)
+        At the points [rad], [rad/s], [rad/s^2].
+    samples : array_like, shape (m,)
+        Where to evaluate it [s]; before the first point and after the last, the first and the
+        last segment's polynomial goes on (keep them within the points).
+
+    Returns
+    -------
+    q, qd, qdd : ndarray, shape (m, n)
+        Positions, velocities and accelerations of the spline there.
+
+    """
     t = np.asarray(times, dtype=float)
     q, qd, qdd = (np.asarray(values, dtype=float)
                   for values in (positions, velocities, accelerations))
     if t.ndim != 1 or t.shape[0] < 2 or q.shape != (t.shape[0], q.shape[-1]) \
             or qd.shape != q.shape or qdd.shape != q.shape:
-        raise TrajectoryError(f'spline_samples: expected k >= 2 times and (k, n) values, got '
+        raise TrajectoryError(f'spline_at: expected k >= 2 times and (k, n) values, got '
                               f'{t.shape}, {q.shape}, {qd.shape}, {qdd.shape}')
-    if not (math.isfinite(rate_hz) and rate_hz > 0.0):
-        raise TrajectoryError(f'spline_samples: rate_hz {rate_hz}: expected > 0 [Hz]')
-    grid = t[0] + np.arange(int(math.floor((t[-1] - t[0]) * rate_hz + 1e-9)) + 1) / rate_hz
-    samples = np.union1d(grid, t)
-    segment = np.clip(np.searchsorted(t, samples, side='right') - 1, 0, t.shape[0] - 2)
+    at = np.asarray(samples, dtype=float)
+    segment = np.clip(np.searchsorted(t, at, side='right') - 1, 0, t.shape[0] - 2)
     coefs = _coefficients(np.diff(t)[:, None], q[:-1], qd[:-1], qdd[:-1], q[1:], qd[1:],
                           qdd[1:], 5)[segment]                      # (m, 6, n)
-    tau = (samples - t[segment])[:, None]
+    tau = (at - t[segment])[:, None]
     powers = tau ** np.arange(6)                                    # (m, 6)
     position = np.einsum('mp,mpn->mn', powers, coefs)
     rate = np.einsum('mp,mpn->mn', powers[:, :5] * np.arange(1, 6), coefs[:, 1:])
     curve = np.einsum('mp,mpn->mn', powers[:, :4] * np.array([2.0, 6.0, 12.0, 20.0]),
                       coefs[:, 2:])
-    return samples, position, rate, curve
+    return position, rate, curve
 
 
 class JointTrajectoryFollower:

@@ -30,14 +30,15 @@ from motion_model.core.execution_types import PlanVerdict, PlanView
 from motion_model.core.rotations import quaternion_to_matrix, rotation_matrix
 from motion_model.robot.differential_ik import Orientation, Redundancy, to_joint_trajectory
 from motion_model.robot.errors import LimitError, ParameterError, RobotError
-from motion_model.robot.interpolation import JointTrajectoryFollower, spline_samples
+from motion_model.robot.interpolation import (JointTrajectoryFollower, spline_at,
+                                              spline_samples)
 from motion_model.robot.joint_plan import check_limits, JointPlan, retime, Violation
 from motion_model.robot.kinematics import Kinematics
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 __all__ = ['JointSpace', 'JointSpaceSettings', 'CheckedPlan', 'trajectory_rows',
-           'ORIENTATION_MODES', 'RETIME_MARGIN', 'base_transform']
+           'ORIENTATION_MODES', 'RETIME_MARGIN', 'SPLINE_TOLERANCE_M', 'base_transform']
 
 FloatArray = NDArray[np.float64]
 
@@ -46,6 +47,10 @@ _NAMED_VIOLATIONS = 3
 #: A plan is re-timed by what the limits need and this much more: at the exact scale the
 #: binding joint meets its limit only to rounding, and the re-timed plan is checked again.
 RETIME_MARGIN = 1.01
+#: How far [m] the hand may leave the plan where the arm plays the spline between two points
+#: (the joints are solved at the points only). A smooth plan at 50 Hz points stays within
+#: nanometres; only points too sparse for the motion (``trajectory_rate_hz``) come near this.
+SPLINE_TOLERANCE_M = 1e-4
 #: How the hand's orientation is planned: ``auto`` holds it on a chain of six joints or more
 #: and leaves it free on a shorter one; ``hold`` keeps the orientation the hand has when a
 #: run starts; ``fixed`` the configured ``orientation``; ``free`` plans the position alone.
@@ -169,7 +174,8 @@ class CheckedPlan(NamedTuple):
     points : JointPlan
         At the trajectory's points (:func:`trajectory_rows`): what a JointTrajectory carries.
     rows : JointPlan
-        At every row from the hand-off: what a setpoint stream sends.
+        At every row from the hand-off: the quintic spline through the points, as the arm's
+        controller plays them (where the next plan starts, what :meth:`JointSpace.hold` holds).
     rotations : ndarray, shape (k, 3, 3)
         The hand's planned axes in the task frame at every row (for a stream's orientation and
         the Cartesian trajectory), what the joints of ``rows`` give.
@@ -294,20 +300,23 @@ class JointSpace:
         self.last_violations = ()
         settings = self.settings
         first = plan.handoff
+        # The inverse kinematics at the trajectory's points only: the arm plays the quintic
+        # spline through them (its joints, rates and accelerations there), so every other row
+        # is that spline's, which costs a fraction of a solve (4x fewer solves at 200 / 50 Hz).
+        picked = trajectory_rows(plan, settings.rate_hz)
         positions, (velocities, accelerations) = self.to_base(
-            np.asarray(plan.positions[first:]),
-            [np.asarray(plan.velocities[first:]), np.asarray(plan.accelerations[first:])])
-        times = np.asarray(plan.times[first:])
+            np.asarray(plan.positions[picked]),
+            [np.asarray(plan.velocities[picked]), np.asarray(plan.accelerations[picked])])
+        times = np.asarray(plan.times[picked])
         q_seed, qd_seed, new_run = self._seed_for(plan)
         orientation = self._orientation(q_seed, new_run, times.shape[0])
         try:
-            rows = to_joint_trajectory(self.kinematics, times, positions, velocities,
-                                       accelerations, q_seed, qd_seed, orientation=orientation,
-                                       redundancy=settings.redundancy)
+            points = to_joint_trajectory(self.kinematics, times, positions, velocities,
+                                         accelerations, q_seed, qd_seed, orientation=orientation,
+                                         redundancy=settings.redundancy)
         except RobotError as error:
             return PlanVerdict(False, 1.0, str(error))
-        picked = trajectory_rows(plan, settings.rate_hz) - first
-        points = _subset(rows, picked)
+        rows = self._rows(points, np.asarray(plan.times[first:]), picked - first)
         spline = self._spline(points)
         limits = self.kinematics.limits
         effort = self.kinematics if settings.check_effort else None
@@ -329,8 +338,14 @@ class JointSpace:
             except LimitError as cannot:
                 return PlanVerdict(False, 1.0, f'{message}; not re-timed: {cannot}')
             return PlanVerdict(False, float(scale) * RETIME_MARGIN, message)
-        # Held or fixed, the joints meet the orientation to 1e-6 rad; free, it is theirs.
-        rotations = (np.asarray(orientation.rotations) if orientation is not None else
+        strayed = self._strayed(plan, rows, picked)
+        if strayed is not None:
+            return PlanVerdict(False, 1.0, strayed)
+        # Held or fixed (one orientation throughout), the joints meet it to 1e-6 rad at the
+        # points; free, it is theirs at every row.
+        rows_k = rows.times.shape[0]
+        rotations = (np.repeat(np.asarray(orientation.rotations)[:1], rows_k, axis=0)
+                     if orientation is not None else
                      np.array([self.kinematics.forward_pose(q)[1] for q in rows.positions]))
         self._checked = CheckedPlan(points, rows, self.rotations_in_task(rotations))
         if new_run:
@@ -351,6 +366,38 @@ class JointSpace:
         if new_run or held is None:
             held = self.kinematics.forward_pose(q_seed)[1]
         return Orientation.held(held, k)
+
+    @staticmethod
+    def _rows(points: JointPlan, times: FloatArray, at: NDArray[np.intp]) -> JointPlan:
+        """Return the spline through the points at the plan's rows `times` (the points at `at`)."""
+        if points.times.shape[0] < 2:
+            return points
+        q, qd, qdd = spline_at(points.times, points.positions, points.velocities,
+                               points.accelerations, times)
+        # The points themselves where they are, not the spline's rounding of them.
+        q[at], qd[at], qdd[at] = points.positions, points.velocities, points.accelerations
+        return JointPlan(points.joint_names, times, q, qd, qdd)
+
+    def _strayed(self, plan: PlanView, rows: JointPlan, picked: NDArray[np.intp]) -> str | None:
+        """Return why the spline between the points leaves the plan's hand, or None if not.
+
+        Half way between the points, where a quintic between exact ends strays most.
+        """
+        middle = (picked[:-1] + picked[1:]) // 2
+        middle = middle[middle > picked[:-1]]           # segments with rows between the points
+        if middle.shape[0] == 0:
+            return None
+        wanted, _ = self.to_base(np.asarray(plan.positions[middle]), [])
+        q = np.asarray(rows.positions)[middle - plan.handoff]
+        errors = np.array([np.linalg.norm(self.kinematics.forward(qi) - x)
+                           for qi, x in zip(q, wanted)])
+        worst = int(np.argmax(errors))
+        if errors[worst] <= SPLINE_TOLERANCE_M:
+            return None
+        return (f'at t={float(plan.times[middle[worst]]):.4f} s the spline a controller plays '
+                f'between the points leaves the plan by {1e3 * errors[worst]:.3g} mm (at most '
+                f'{1e3 * SPLINE_TOLERANCE_M:g} mm): the points are too sparse for this motion '
+                f'(trajectory_rate_hz {self.settings.rate_hz:g} Hz)')
 
     def _spline(self, points: JointPlan) -> JointPlan | None:
         """Return the controller's spline between the points, at its rate (None: one point)."""
@@ -433,10 +480,3 @@ class JointSpace:
             # After the plan's end: the arm holds its last point.
             return np.asarray(last.positions[-1]), np.zeros(self.kinematics.size), False
         return np.asarray(last.positions[k]), np.asarray(last.velocities[k]), False
-
-
-def _subset(plan: JointPlan, rows: NDArray[np.intp]) -> JointPlan:
-    manipulability = None if plan.manipulability is None else plan.manipulability[rows]
-    return JointPlan(plan.joint_names, np.asarray(plan.times)[rows],
-                     np.asarray(plan.positions)[rows], np.asarray(plan.velocities)[rows],
-                     np.asarray(plan.accelerations)[rows], manipulability)

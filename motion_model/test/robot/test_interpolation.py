@@ -2,7 +2,7 @@
 
 import math
 
-from motion_model.robot import (JointState, JointTrajectoryFollower, spline_samples,
+from motion_model.robot import (JointState, JointTrajectoryFollower, spline_at, spline_samples,
                                 TrajectoryError, validate_trajectory)
 import numpy as np
 from numpy.testing import assert_allclose
@@ -254,3 +254,14 @@ def test_spline_samples_are_what_the_follower_plays_between_the_points():
         assert_allclose(curve[i], expected[2], atol=1e-5)
     with pytest.raises(TrajectoryError, match='expected k >= 2 times'):
         spline_samples(times[:1], q[:1], qd[:1], qdd[:1], 1000.0)
+    # At times of one's own choosing (the server's plan rows): the same spline.
+    at = np.sort(rng.uniform(times[0], times[-1], 40))
+    position, rate, curve = spline_at(times, q, qd, qdd, at)
+    assert position.shape == rate.shape == curve.shape == (40, 3)
+    for i, when in enumerate(at):
+        expected = follower.sample(5.0 + when - times[0])
+        assert_allclose(position[i], expected[0], atol=1e-9)
+        assert_allclose(rate[i], expected[1], atol=1e-7)
+        assert_allclose(curve[i], expected[2], atol=1e-5)
+    with pytest.raises(TrajectoryError, match='spline_at: expected k >= 2 times'):
+        spline_at(times, q[:5], qd, qdd, at)

@@ -1,5 +1,7 @@
 """The server's joint space without ROS: the rows sent, the check, the re-timing, seed and hold."""
 
+import re
+
 from motion_model.core.execution_types import PlanVerdict, PlanView
 from motion_model.core.rotations import angle_between, quaternion_to_matrix
 from motion_model.robot import (ChainError, Kinematics, ParameterError, planar_arm_urdf, retime,
@@ -65,6 +67,19 @@ def test_a_plan_within_the_limits_passes_once(arm):
     assert joints.take_checked() is None            # sent once
 
 
+def test_points_too_sparse_for_the_motion_are_refused_where_the_spline_strays():
+    # The joints are solved at the points; between them the arm plays the spline, which must
+    # keep the hand on the plan: at 20 Hz it does, at 10 Hz it strays 0.12 mm half way.
+    assert joint_space(rate_hz=20.0).check(plan_view()).ok
+    joints = joint_space(rate_hz=10.0)
+    verdict = joints.check(plan_view())
+    assert not verdict.ok and verdict.scale == 1.0
+    assert re.search(r'at t=0\.1500 s the spline a controller plays between the points leaves '
+                     r'the plan by 0\.1[0-9]+ mm \(at most 0\.1 mm\).*trajectory_rate_hz 10 Hz',
+                     verdict.reason), verdict.reason
+    assert joints.take_checked() is None
+
+
 def test_only_the_rows_from_the_hand_off_are_checked():
     # The rows before the hand-off are what the arm already has: out of reach there (2 m away)
     # does not matter, out of reach after it does.
@@ -88,7 +103,9 @@ def test_a_fast_plan_gets_the_re_timing_that_passes(arm):
                                 fast.accelerations, np.zeros(2))
     _, needed = retime(plain, arm.limits, 4.0, arm)
     assert 1.0 < needed < 4.0
-    assert verdict.scale == pytest.approx(needed * RETIME_MARGIN, rel=1e-12)
+    # Its rows are the spline through the points, 20 ms apart, which the joints of every row
+    # solved differ from by 1e-4 of the peak speed in a plan this fast (0.1 s).
+    assert verdict.scale == pytest.approx(needed * RETIME_MARGIN, rel=1e-3)
     assert joints.take_checked() is None            # a refused plan is never sent
     # The same rows slowed down by that scale pass (the margin covers the rounding).
     every_row = joint_space(rate_hz=1000.0)
