@@ -242,10 +242,8 @@ def spline_samples(times: ArrayLike, positions: ArrayLike, velocities: ArrayLike
 
     Parameters
     ----------
-    times : array_like, shape (k,)
-        The points' times [s], increasing, k >= 2.
-    positions, velocities, accelerations : array_like, shape (k, n)
-        At the points [rad], [rad/s], [rad/s^2].
+    times, positions, velocities, accelerations : array_like
+        The points, as :func:`spline_at` takes them.
     rate_hz : float
         The controller's update rate [Hz].
 
@@ -254,7 +252,7 @@ def spline_samples(times: ArrayLike, positions: ArrayLike, velocities: ArrayLike
     t : ndarray, shape (m,)
         The sample times [s].
     q, qd, qdd : ndarray, shape (m, n)
-        Positions, velocities and accelerations of the spline there.
+        The spline there (:func:`spline_at`).
 
     """
     if not (math.isfinite(rate_hz) and rate_hz > 0.0):

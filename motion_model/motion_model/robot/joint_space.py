@@ -30,8 +30,7 @@ from motion_model.core.execution_types import PlanVerdict, PlanView
 from motion_model.core.rotations import quaternion_to_matrix, rotation_matrix
 from motion_model.robot.differential_ik import Orientation, Redundancy, to_joint_trajectory
 from motion_model.robot.errors import LimitError, ParameterError, RobotError
-from motion_model.robot.interpolation import (JointTrajectoryFollower, spline_at,
-                                              spline_samples)
+from motion_model.robot.interpolation import spline_at, spline_samples
 from motion_model.robot.joint_plan import check_limits, JointPlan, retime, Violation
 from motion_model.robot.kinematics import Kinematics
 import numpy as np
@@ -49,7 +48,7 @@ _NAMED_VIOLATIONS = 3
 RETIME_MARGIN = 1.01
 #: How far [m] the hand may leave the plan where the arm plays the spline between two points
 #: (the joints are solved at the points only). A smooth plan at 50 Hz points stays within
-#: nanometres; only points too sparse for the motion (``trajectory_rate_hz``) come near this.
+#: micrometres; only points too sparse for the motion (``trajectory_rate_hz``) come near this.
 SPLINE_TOLERANCE_M = 1e-4
 #: How the hand's orientation is planned: ``auto`` holds it on a chain of six joints or more
 #: and leaves it free on a shorter one; ``hold`` keeps the orientation the hand has when a
@@ -437,11 +436,10 @@ class JointSpace:
             return np.array(points.positions[0])
         if t >= times[-1]:
             return np.array(points.positions[-1])
-        follower = JointTrajectoryFollower(points.joint_names)
-        follower.set_trajectory(float(times[0]), times - times[0], points.positions,
-                                points.velocities, points.accelerations, now=float(times[0]),
-                                current_state=np.asarray(points.positions[0]))
-        return follower.sample(t)[0]
+        q, _, _ = spline_at(times, points.positions, points.velocities, points.accelerations,
+                            [t])
+        held: FloatArray = q[0]
+        return held
 
     def start_run(self) -> None:
         """Start a run: its first plan starts where the arm is (the :meth:`set_seed` joints).

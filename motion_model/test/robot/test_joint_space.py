@@ -177,8 +177,8 @@ def test_the_hold_is_where_the_plan_sent_has_the_joints():
     assert joints.hold(10.1) is None                # checked, not yet sent
     checked = joints.take_checked()
     sent, rows = checked.points, checked.rows
-    # At a point, the point; between points, the controller's quintic, which passes through
-    # the rows between them (to its interpolation error, micro-radians on a 200 Hz grid).
+    # At a point, the point; between points, the controller's quintic, which the rows between
+    # them are sampled from.
     assert_allclose(joints.hold(sent.times[3]), sent.positions[3], atol=1e-12)
     for k in (5, 13, 14, 15):
         assert_allclose(joints.hold(rows.times[k]), rows.positions[k], atol=2e-6)
