@@ -97,7 +97,7 @@ def figures(runs: Sequence[dict[str, Any]]) -> dict[str, str]:
                          else ', '.join(f'{c}/{CYCLES}' for c in catches))
     if totals:
         quoted['total-median'] = records.span(totals, 0, 'ms')
-    quoted['retargeted'] = f'{retargeted} of {loops * CYCLES}'
+    quoted['retargeted'] = f'{retargeted} replans in {loops * CYCLES} cycles'
     return quoted
 
 
