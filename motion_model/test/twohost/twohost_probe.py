@@ -5,8 +5,9 @@ server and the arm. It records the world's ``target`` (from the sensing PC, acro
 the server's ``cartesian_trajectory``, ``joint_trajectory`` and ``phase``, the world's
 ``events`` (across the link), how many ``ee_pose`` the arm sent, its ``tracking_error``, and
 the tracker's poses (across the link). It waits until every node of both hosts is in its
-graph, sends the server an ExecuteTask goal of ``--cycles``, and writes its record when the
-result comes (exit 0) or after ``--timeout`` (exit 2).
+graph and each of its readers is matched, sends the server an ExecuteTask goal of
+``--cycles``, and writes its record when the result comes (exit 0) or after ``--timeout``
+(exit 2).
 
 Each target and trajectory carries the DDS sample's source timestamp (when its publisher
 wrote it, on the publisher's host) and reception timestamp (when DDS received it here), so
@@ -89,35 +90,35 @@ def run(args):
         tracker[2] = now()
         tracker[1] = tracker[1] or tracker[2]
 
-    # The server's own QoS for targets: reliable, volatile (no latched history).
-    readers = [node.create_subscription(PointStamped, 'target', on_target, deep)]
     node.create_subscription(MultiDOFJointTrajectory, 'cartesian_trajectory', on_cartesian,
                              deep)
-    readers.append(node.create_subscription(JointTrajectory, 'joint_trajectory', on_joint, deep))
-    readers.append(node.create_subscription(PhaseEvent, 'phase', lambda m: record['phase'].append(
-        [now(), 'start' if m.kind == PhaseEvent.START else 'end', m.phase,
-         _stamp_ns(m.header.stamp)]), PHASE_QOS))
-    readers.append(node.create_subscription(WorldEvent, 'events', lambda m: record[
-        'events'].append([now(), m.name, _stamp_ns(m.header.stamp)]), deep))
-    readers.append(node.create_subscription(PoseStamped, 'ee_pose', on_pose, SENSOR))
-    readers.append(node.create_subscription(Vector3Stamped, 'tracking_error', lambda m: record[
-        'tracking_error'].append(math.sqrt(m.vector.x ** 2 + m.vector.y ** 2
-                                           + m.vector.z ** 2)), SENSOR))
-    readers.append(node.create_subscription(PoseStamped, 'tracker/pose_1', on_tracker, SENSOR))
+    # The server's own QoS for targets: reliable, volatile (no latched history).
+    readers = [
+        node.create_subscription(PointStamped, 'target', on_target, deep),
+        node.create_subscription(JointTrajectory, 'joint_trajectory', on_joint, deep),
+        node.create_subscription(PhaseEvent, 'phase', lambda m: record['phase'].append(
+            [now(), 'start' if m.kind == PhaseEvent.START else 'end', m.phase,
+             _stamp_ns(m.header.stamp)]), PHASE_QOS),
+        node.create_subscription(WorldEvent, 'events', lambda m: record['events'].append(
+            [now(), m.name, _stamp_ns(m.header.stamp)]), deep),
+        node.create_subscription(PoseStamped, 'ee_pose', on_pose, SENSOR),
+        node.create_subscription(Vector3Stamped, 'tracking_error', lambda m: record[
+            'tracking_error'].append(math.sqrt(m.vector.x ** 2 + m.vector.y ** 2
+                                               + m.vector.z ** 2)), SENSOR),
+        node.create_subscription(PoseStamped, 'tracker/pose_1', on_tracker, SENSOR)]
+    # Subscribers of each topic once every node of both hosts is up, this probe included.
+    subscribers = {'ee_pose': 3, 'joint_trajectory': 2, 'target': 2, 'events': 2, 'phase': 2,
+                   'tracking_error': 2, 'tracker/pose_1': 2}
     client = ActionClient(node, ExecuteTask, '/trajectory_server/execute_task')
     started = now()
 
     def connected():
-        # Every node of both hosts; the counts include this probe's own subscriptions.  The
-        # graph can know of a writer before DDS has matched it with a reader: over the lossy
-        # link this probe once missed the first cycle's 'toss' and 'catch' though the graph
-        # had the world's writer. So each reader must also be matched (DDS's own count).
+        # Each reader matched in DDS (its own count), not only a writer in the graph: the graph
+        # can know of one before DDS has matched it, and over the lossy link this probe once
+        # missed the first cycle's 'toss' and 'catch' that way.
         return client.server_is_ready() and all(
-            node.count_publishers(topic) >= 1 and node.count_subscribers(topic) >= n
-            for topic, n in (('ee_pose', 3), ('joint_trajectory', 2), ('target', 2),
-                             ('events', 2), ('phase', 2), ('tracking_error', 2),
-                             ('tracker/pose_1', 2))) and all(
-            reader.get_publisher_count() >= 1 for reader in readers)
+            reader.get_publisher_count() >= 1 for reader in readers) and all(
+            node.count_subscribers(topic) >= n for topic, n in subscribers.items())
 
     while not stop and not connected():
         if now() - started > args.timeout:
